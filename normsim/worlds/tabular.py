@@ -1,0 +1,72 @@
+"""The tabular view of a world: what every planner and learner reads.
+
+A world exposes its robot's domain MDP once (states are robot cells, context
+excluded) and a pure function from (state, context) to the activation
+network's input, so that no learner re-derives geometry.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TabularMDP:
+    """A deterministic domain MDP over the robot's cells.
+
+    Invalid actions point back to their own state and are masked by ``valid``.
+    Terminal states are absorbing: one self-loop action is valid there.
+    """
+
+    next_state: np.ndarray  # [S, A] int64
+    valid: np.ndarray  # [S, A] bool, at least one True per row
+    features: np.ndarray  # [S, D] float64, phi(s)
+    feature_names: tuple[str, ...]
+    cells: np.ndarray  # [S, 2] int64, (x, y) of each state
+    terminal: np.ndarray  # [S] bool
+    start: int
+    gamma: float
+    action_names: tuple[str, ...]
+
+    @property
+    def n_states(self) -> int:
+        return self.next_state.shape[0]
+
+    @property
+    def n_actions(self) -> int:
+        return self.next_state.shape[1]
+
+    @property
+    def n_features(self) -> int:
+        return self.features.shape[1]
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    """One reward function of a world: index 0 is the domain task, then one per norm instance."""
+
+    name: str  # "domain" or "<norm_id>[<entity index>]"
+    norm_id: str | None = None
+    entity: int | None = None
+    modality: str | None = None
+
+
+ActivationFeatures = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class LearningProblem:
+    """Everything a learner needs from a world, and nothing of its simulation."""
+
+    mdp: TabularMDP
+    rewards: tuple[RewardSpec, ...]  # K + 1
+    beta: float  # the learner's Boltzmann temperature
+    context_size: int  # C: length of a step's context vector
+    activation_size: int  # F: length of the activation network's input
+    activation_features: ActivationFeatures  # (states [T], contexts [T, C]) -> [T, F] float32
+
+    @property
+    def n_rewards(self) -> int:
+        return len(self.rewards)
