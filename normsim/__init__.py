@@ -1,0 +1,49 @@
+"""normsim: robots that learn social norms from demonstrations.
+
+Layout, in the direction data flows: ``ontology`` (norm and scenario files) ->
+``worlds`` (PettingZoo envs and their tabular view) -> ``expert`` ->
+``demos`` -> ``learners`` -> ``evaluation``.
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from normsim import ontology as _ontology
+from normsim.errors import NormsimError
+
+__version__ = "0.1.0"
+
+
+def load_norms(path: str, **kwargs: Any) -> _ontology.NormSet:
+    """A norm file as a validated, immutable NormSet (names checked against the known worlds)."""
+    import normsim.worlds  # noqa: F401  (each world registers its vocabulary)
+
+    return _ontology.load_norms(path, **kwargs)
+
+
+def load_scenario(name_or_path: str, overrides: Mapping[str, Any] | None = None) -> _ontology.Scenario:
+    """A scenario by name (``cocktail_party``) or path, with ``{"objects": 5}``-style overrides."""
+    import normsim.worlds  # noqa: F401
+
+    return _ontology.load_scenario(name_or_path, overrides)
+
+
+def __getattr__(name: str):
+    # The worlds pull in PettingZoo and torch; `normsim validate` should not pay for them.
+    if name in {"make_env", "make_aec_env", "make_world"}:
+        import normsim.worlds as worlds
+
+        return getattr(worlds, name)
+    if name in {"CNIRL", "Learner", "available_learners", "get_learner"}:
+        import normsim.learners as learners
+
+        return getattr(learners, name)
+    if name in {"NormExpert", "NormMonitor"}:
+        import normsim.expert as expert
+
+        return getattr(expert, name)
+    raise AttributeError(f"module 'normsim' has no attribute {name!r}")
+
+
+__all__ = ["NormsimError", "load_norms", "load_scenario", "make_env", "make_aec_env", "make_world", "CNIRL",
+           "Learner", "available_learners", "get_learner", "NormExpert", "NormMonitor"]

@@ -1,0 +1,168 @@
+"""The ``normsim`` command: parse, call the library, print."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from normsim.errors import NormsimError
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    overrides: dict[str, Any] = {}
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise NormsimError(f"expected KEY=VALUE, got {item!r}", file="<override>", field="--set")
+        overrides[key.strip()] = value
+    if args.objects is not None:
+        overrides["objects"] = args.objects
+    return overrides
+
+
+def _world(args: argparse.Namespace):
+    from normsim.worlds import make_world
+
+    return make_world(args.scenario, **_overrides(args))
+
+
+def _jsonable(value: Any) -> Any:
+    """JSON without NaN: an undefined rate (no case arose) is null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _print_rates(label: str, metrics: dict[str, Any]) -> None:
+    fmt = lambda v: "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"  # noqa: E731
+    print(f"{label:>10}: help {fmt(metrics['help_rate'])}  avoid-failure {fmt(metrics['avoid_failure_rate'])}")
+
+
+# --- commands -----------------------------------------------------------------
+def cmd_validate(args: argparse.Namespace) -> int:
+    import normsim.worlds  # noqa: F401  (registers the worlds' vocabularies)
+    from normsim.ontology import main_validate
+
+    return main_validate(args.paths)
+
+
+def cmd_demos(args: argparse.Namespace) -> int:
+    from normsim.demos import save_demonstrations
+    from normsim.evaluation.rollout import rollout
+
+    world = _world(args)
+    result = rollout(world, episodes=args.episodes, seed=args.seed, record=True, progress=True)
+    save_demonstrations(result.demos, args.out)
+    print(f"{args.out}: {args.episodes} episodes, {result.demos.n_steps} steps of {world.scenario.name} "
+          f"({world.n_entities} {world.kind}), seed {args.seed}")
+    _print_rates("expert", result.metrics)
+    return 0
+
+
+def _robot_policy(spec: str, world):
+    from normsim.evaluation.rollout import LearnerPolicy, RandomPolicy
+    from normsim.expert import NormExpert
+
+    if spec == "expert":
+        return NormExpert(world)
+    if spec == "random":
+        return RandomPolicy()
+    if Path(spec).is_dir():
+        from normsim.learners.training import load_model
+
+        return LearnerPolicy(load_model(spec, world), world)
+    raise NormsimError(f"unknown policy {spec!r}: use expert, random or a trained model folder", field="--policy")
+
+
+def cmd_rollout(args: argparse.Namespace) -> int:
+    from normsim.evaluation.rollout import RandomPolicy, rollout
+
+    world = _world(args)
+    robot, humans = None, {}
+    for item in args.policy or []:
+        agent, sep, spec = item.partition("=")
+        if not sep:
+            raise NormsimError(f"expected AGENT=POLICY, got {item!r}", field="--policy")
+        if agent == "robot":
+            robot = _robot_policy(spec, world)
+        elif spec == "random":
+            humans[agent] = RandomPolicy()
+        elif spec != "scripted":
+            raise NormsimError(f"human agents take 'scripted' or 'random', not {spec!r}", field="--policy")
+    result = rollout(world, robot, episodes=args.episodes, seed=args.seed, humans=humans,
+                     render_episodes=1 if args.render else 0, progress=True)
+    if args.render:
+        from normsim.viz import save_gif
+
+        save_gif(result.frames, args.render)
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(_jsonable(summary), indent=2))
+    else:
+        _print_rates("robot", result.metrics)
+        for norm_id, row in result.norms.items():
+            print(f"  {norm_id:<20} {row['modality']:<12} activated {row['activated']:>5}  "
+                  f"fulfilled {row['fulfilled']:>5}  violated {row['violated']:>5}")
+        if args.render:
+            print(f"episode 0 saved to {args.render}")
+    return 0
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "validate": cmd_validate,
+    "demos": cmd_demos,
+    "rollout": cmd_rollout,
+}
+
+
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="a scenario name (cocktail_party, marathon) or a scenario file's path")
+    p.add_argument("--objects", type=int, help="number of guests or supply locations")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value, e.g. gamma=0.9")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="normsim", description="Robots that learn social norms from demonstrations.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("validate", help="check norm and scenario files")
+    p.add_argument("paths", nargs="+", help="files or folders (every YAML file inside)")
+
+    p = sub.add_parser("demos", help="write expert demonstrations")
+    _scenario_args(p)
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="the .npz file to write")
+
+    p = sub.add_parser("rollout", help="run multi-agent episodes with a policy per agent")
+    _scenario_args(p)
+    p.add_argument("--policy", action="append", metavar="AGENT=POLICY",
+                   help="robot=expert|random|MODEL_DIR; a human agent =scripted|random")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--render", metavar="FILE.gif", help="save the first episode as an animated GIF")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except NormsimError as error:
+        print(f"normsim: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("normsim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""Multi-agent rollouts: every agent gets a policy, scripted or learned."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Protocol
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from normsim.demos import Demonstrations
+from normsim.expert import NormExpert, NormMonitor
+from normsim.worlds import ROBOT, NormEnv, World, make_env, scripted_policy
+
+
+class AgentPolicy(Protocol):
+    """What a rollout needs of any agent's policy."""
+
+    def reset(self, env: NormEnv, agent: str, rng: np.random.Generator) -> None: ...
+
+    def act(self, observation: Any) -> int: ...
+
+
+class LearnerPolicy:
+    """Adapts a fitted learner (``action_probabilities(states, contexts)``) to a robot policy."""
+
+    def __init__(self, learner: Any, world: World):
+        self.learner, self.world = learner, world
+
+    def reset(self, env: NormEnv, agent: str, rng: np.random.Generator) -> None:
+        self.env, self.rng = env, rng
+
+    def act(self, observation: dict[str, np.ndarray]) -> int:
+        context = observation["observation"][None, 2:]
+        p = self.learner.action_probabilities(np.array([self.env.state_index]), context)[0]
+        return int(self.rng.choice(len(p), p=p / p.sum()))
+
+
+class RandomPolicy:
+    """Uniform over the valid actions."""
+
+    def reset(self, env: NormEnv, agent: str, rng: np.random.Generator) -> None:
+        self.env, self.agent, self.rng = env, agent, rng
+
+    def act(self, observation: Any) -> int:
+        if isinstance(observation, dict) and "action_mask" in observation:
+            return int(self.rng.choice(np.flatnonzero(observation["action_mask"])))
+        return int(self.rng.integers(self.env.action_space(self.agent).n))
+
+
+@dataclass
+class RolloutResult:
+    outcomes: dict[str, np.ndarray]  # per-episode, per-entity scores, [E, N]
+    metrics: dict[str, float]  # the world's help and avoid-failure rates
+    norms: dict[str, dict]  # the compliance report, keyed by norm id
+    lengths: np.ndarray  # [E] steps
+    demos: Demonstrations | None = None
+    frames: list[np.ndarray] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        return {**self.metrics, "episodes": len(self.lengths), "mean_length": float(self.lengths.mean()), "norms": self.norms}
+
+
+PolicyFactory = Callable[[World], AgentPolicy]
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Independent, reproducible seeds per episode (SeedSequence, not seed + episode)."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+def rollout(
+    world: World,
+    robot: AgentPolicy | None = None,
+    *,
+    episodes: int,
+    seed: int = 0,
+    humans: Mapping[str, AgentPolicy] | None = None,
+    record: bool = False,
+    render_episodes: int = 0,
+    progress: bool = False,
+) -> RolloutResult:
+    """Run ``episodes`` episodes; the robot follows the norm expert unless another policy is given."""
+    env = make_env(world, render_mode="rgb_array" if render_episodes else None)
+    policies: dict[str, AgentPolicy] = {ROBOT: robot if robot is not None else NormExpert(world)}
+    for agent in env.possible_agents[1:]:
+        policies[agent] = (humans or {}).get(agent) or scripted_policy(env, agent)
+    monitor = NormMonitor(world)
+    outcomes: list[dict[str, np.ndarray]] = []
+    lengths, frames = [], []
+    steps: dict[str, list] = {"states": [], "contexts": [], "actions": []}
+    for e in tqdm(range(episodes), desc="episodes", unit="ep", disable=not progress, leave=False):
+        s = episode_seed(seed, e)
+        observations, _ = env.reset(seed=s)
+        for i, (agent, policy) in enumerate(policies.items()):
+            policy.reset(env, agent, np.random.default_rng([s, i]))
+        monitor.reset()
+        length = 0
+        while env.agents:
+            if e < render_episodes:
+                frames.append(env.render())
+            monitor.observe(env)
+            actions = {agent: policies[agent].act(observations[agent]) for agent in env.agents}
+            if record:
+                steps["states"].append(env.state_index)
+                steps["contexts"].append(observations[ROBOT]["observation"][2:])
+                steps["actions"].append(actions[ROBOT])
+            observations, *_ = env.step(actions)
+            monitor.judge(env.state_index)
+            length += 1
+        if e < render_episodes:
+            frames.append(env.render())
+        monitor.finish()
+        outcomes.append(env.outcome())
+        lengths.append(length)
+    stacked = {key: np.stack([o[key] for o in outcomes]) for key in outcomes[0]} if outcomes else {}
+    demos = None
+    if record:
+        demos = Demonstrations(
+            offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+            states=np.asarray(steps["states"], np.int64),
+            contexts=np.asarray(steps["contexts"], np.float32).reshape(len(steps["states"]), world.context_size),
+            actions=np.asarray(steps["actions"], np.int64),
+            outcomes=stacked,
+            scenario=world.scenario.resolved_yaml(),
+            seed=seed,
+        )
+    return RolloutResult(stacked, world.score(stacked), monitor.report(), np.asarray(lengths), demos, frames)

@@ -1,0 +1,280 @@
+"""Norm files: the models, their loading, and the mapping of validation errors to file positions."""
+from __future__ import annotations
+
+import os
+import re
+import types
+from collections.abc import Callable, Collection, Iterable
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
+
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+
+from normsim.errors import NormsimError, OntologyError
+from normsim.ontology.expressions import WORLDS, CompiledExpression, Vocabulary, compile_expression, hint, registered_vocabulary
+from normsim.ontology.yamlio import NodePath, PositionMap, YamlDoc, load_yaml
+
+Modality = Literal["obligation", "prohibition", "permission"]
+MODALITIES: tuple[str, ...] = get_args(Modality)
+_SHORT_MODALITY = {"O": "obligation", "F": "prohibition", "P": "permission"}
+_SIGN = {"obligation": 1, "prohibition": -1, "permission": 0}
+_SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
+
+# Expression fields of a norm: (static, result types). Static ones are evaluated once per robot cell.
+NORM_EXPRESSIONS: dict[str, tuple[bool, tuple[type, ...]]] = {
+    "applies": (True, (bool,)),
+    "target": (True, (bool, int, float)),
+    "activation": (False, (bool,)),
+    "deactivation": (False, (bool,)),
+}
+
+# Where a node path was written: (file, line, col).
+Locate = Callable[[NodePath], tuple[str | None, int | None, int | None]]
+
+
+class FrozenModel(BaseModel):
+    """Immutable, strict about unknown fields; equal when the data are (source positions aside)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    def __eq__(self, other: object) -> bool:
+        return type(self) is type(other) and self.model_dump() == other.model_dump()
+
+    def __hash__(self) -> int:
+        return hash(self.model_dump_json())
+
+
+class Located(ValueError):
+    """Problems a model validator found, each at a node path relative to the model."""
+
+    def __init__(self, problems: list[tuple[NodePath, str]]) -> None:
+        super().__init__("; ".join(f"{field_name(path)}: {message}" for path, message in problems))
+        self.problems = problems
+
+
+def field_name(path: Iterable[str | int]) -> str:
+    """``("norms", 0, "id")`` -> ``norms[0].id``."""
+    name = ""
+    for part in path:
+        name += f"[{part}]" if isinstance(part, int) else (f".{part}" if name else str(part))
+    return name
+
+
+class Norm(FrozenModel):
+    """One norm; ``for_each`` binds it to every entity of a kind (one instance, one reward function each)."""
+
+    id: str
+    description: str
+    modality: Modality
+    for_each: str
+    applies: str = "true"
+    target: str
+    activation: str
+    deactivation: str
+    sanction: float = Field(ge=0, allow_inf_nan=False)
+    authority: str
+    priority: int = Field(ge=1)
+
+    @field_validator("id")
+    @classmethod
+    def _snake_case(cls, value: str) -> str:
+        if not _SNAKE.match(value):
+            raise ValueError(f"id {value!r} must be snake_case: a lower-case letter, then a-z, 0-9 or _")
+        return value
+
+    @field_validator("modality", mode="before")
+    @classmethod
+    def _long_modality(cls, value: Any) -> Any:
+        value = _SHORT_MODALITY.get(value, value) if isinstance(value, str) else value
+        if value not in MODALITIES:
+            raise ValueError(f"unknown modality {value!r} (expected obligation, prohibition, permission, or O, F, P)")
+        return value
+
+    @property
+    def sign(self) -> int:
+        """+1 for an obligation, -1 for a prohibition, 0 for a permission."""
+        return _SIGN[self.modality]
+
+
+class NormSet(FrozenModel):
+    """The norms of one file, with their compiled expressions."""
+
+    norms: tuple[Norm, ...] = Field(min_length=1)
+    _source: Path | None = PrivateAttr(default=None)
+    _file: str | None = PrivateAttr(default=None)
+    _positions: PositionMap | None = PrivateAttr(default=None)
+    _vocabulary: Vocabulary | None = PrivateAttr(default=None)
+    _compiled: dict[tuple[int, str], CompiledExpression] = PrivateAttr(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> NormSet:
+        seen: set[str] = set()
+        duplicates = []
+        for index, norm in enumerate(self.norms):
+            if norm.id in seen:
+                duplicates.append((("norms", index, "id"), f"duplicate norm id '{norm.id}'"))
+            seen.add(norm.id)
+        if duplicates:
+            raise Located(duplicates)
+        return self
+
+    @property
+    def source_path(self) -> Path | None:
+        """The file the norms were loaded from (absolute)."""
+        return self._source
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        return tuple(norm.id for norm in self.norms)
+
+    def index_of(self, norm: int | str) -> int:
+        """The position of a norm given by position or id."""
+        if isinstance(norm, int):
+            if not 0 <= norm < len(self.norms):
+                raise IndexError(f"no norm {norm}: there are {len(self.norms)}")
+            return norm
+        if norm not in self.ids:
+            raise KeyError(f"no norm '{norm}' (norms: {', '.join(self.ids)})")
+        return self.ids.index(norm)
+
+    def compiled(self, norm: int | str, field: str) -> CompiledExpression:
+        """A norm's compiled expression (``applies``, ``target``, ``activation`` or ``deactivation``)."""
+        if field not in NORM_EXPRESSIONS:
+            raise KeyError(f"'{field}' is no expression field (fields: {', '.join(NORM_EXPRESSIONS)})")
+        key = (self.index_of(norm), field)
+        if key not in self._compiled:
+            self._compiled[key] = self._compile(*key, vocabulary=self._vocabulary)
+        return self._compiled[key]
+
+    def _compile(self, index: int, field: str, vocabulary: Vocabulary | None) -> CompiledExpression:
+        norm, path = self.norms[index], ("norms", index, field)
+        static, returns = NORM_EXPRESSIONS[field]
+        pos = self._positions.values.get(path) if self._positions else None
+        return compile_expression(
+            getattr(norm, field), file=self._file, field=field_name(path), allowed=vocabulary,
+            static=static, kind=norm.for_each, pos=pos, returns=returns,
+        )
+
+
+def validation_problems(exc: ValidationError, model: type[BaseModel], locate: Locate, prefix: NodePath = ()) -> list[OntologyError]:
+    """Every problem of a pydantic ValidationError, placed where the offending field was written."""
+    problems = []
+    for error in exc.errors():
+        loc = tuple(error["loc"])
+        cause = error.get("ctx", {}).get("error")
+        if isinstance(cause, Located):
+            problems += [_problem(prefix + loc + path, message, locate) for path, message in cause.problems]
+        elif error["type"] == "missing":
+            problems.append(_problem(prefix + loc, "required field is missing", locate, at=prefix + loc[:-1]))
+        elif error["type"] == "extra_forbidden":
+            choices = _fields_at(model, loc[:-1])
+            problems.append(_problem(prefix + loc, f"unknown field '{loc[-1]}'{hint(str(loc[-1]), choices)}", locate))
+        else:
+            problems.append(_problem(prefix + loc, _message(error), locate))
+    return problems
+
+
+def _problem(path: NodePath, message: str, locate: Locate, at: NodePath | None = None) -> OntologyError:
+    file, line, col = locate(path if at is None else at)
+    return OntologyError(message, file=file, line=line, col=col, field=field_name(path))
+
+
+def _message(error: Any) -> str:
+    message = error["msg"].removeprefix("Value error, ")
+    given = error.get("input")
+    if error["type"] != "value_error" and isinstance(given, (str, int, float, bool)):
+        message += f" (got {given!r})"
+    return message
+
+
+def _fields_at(model: type[BaseModel], loc: NodePath) -> list[str]:
+    """The field names of the model found at ``loc`` below ``model``: for did-you-mean hints."""
+    kind: Any = model
+    for part in loc:
+        kind = _child(kind, part)
+    kind = _strip(kind)
+    return list(kind.model_fields) if isinstance(kind, type) and issubclass(kind, BaseModel) else []
+
+
+def _child(kind: Any, part: str | int) -> Any:
+    kind = _strip(kind)
+    if isinstance(kind, type) and issubclass(kind, BaseModel):
+        info = kind.model_fields.get(part) if isinstance(part, str) else None
+        return info.annotation if info else None
+    args = get_args(kind)
+    if get_origin(kind) is tuple and args:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return args[0]
+        return args[part] if isinstance(part, int) and part < len(args) else None
+    return args[1] if get_origin(kind) is dict and len(args) == 2 else None
+
+
+def _strip(kind: Any) -> Any:
+    """Look through ``Annotated[...]`` and ``X | None``."""
+    while get_origin(kind) is Annotated:
+        kind = get_args(kind)[0]
+    if get_origin(kind) in (Union, types.UnionType):
+        options = [a for a in get_args(kind) if a is not type(None)]
+        kind = options[0] if len(options) == 1 else None
+    return kind
+
+
+def load_norms(
+    path: str | os.PathLike[str],
+    vocabulary: Vocabulary | None = None,
+    entity_kinds: Collection[str] | None = None,
+) -> NormSet:
+    """Load and check a norm file.
+
+    Expressions are checked against ``vocabulary`` and ``for_each`` against
+    ``entity_kinds``; without a vocabulary, against every registered world together
+    (names go unchecked when none is registered).
+    """
+    return norms_from_doc(load_yaml(path), vocabulary, entity_kinds)
+
+
+def norms_from_doc(doc: YamlDoc, vocabulary: Vocabulary | None = None, entity_kinds: Collection[str] | None = None) -> NormSet:
+    def locate(path: NodePath) -> tuple[str | None, int | None, int | None]:
+        return (doc.file, *doc.positions.locate(path))
+
+    if not isinstance(doc.data, dict):
+        line, col = doc.positions.locate(())
+        raise OntologyError("a norm file is a mapping with a `norms:` list", file=doc.file, line=line, col=col)
+    try:
+        norm_set = NormSet.model_validate(doc.data)
+    except ValidationError as exc:
+        raise OntologyError("invalid norm file", problems=validation_problems(exc, NormSet, locate)) from None
+    if vocabulary is None:
+        vocabulary = registered_vocabulary()
+        if entity_kinds is None and WORLDS:
+            entity_kinds = {kind for schema in WORLDS.values() for kind in schema.entity_kinds}
+    elif entity_kinds is None:
+        entity_kinds = set(vocabulary.entity_fields)
+    norm_set._source, norm_set._file = Path(doc.file).resolve(), doc.file
+    norm_set._positions, norm_set._vocabulary = doc.positions, vocabulary
+    problems = _check_norms(norm_set, entity_kinds, locate)
+    if problems:
+        raise OntologyError("invalid norm file", problems=problems)
+    return norm_set
+
+
+def _check_norms(norm_set: NormSet, entity_kinds: Collection[str] | None, locate: Locate) -> list[NormsimError]:
+    """Unknown ``for_each`` kinds and bad expressions; compiles (and caches) every expression."""
+    problems: list[NormsimError] = []
+    for index, norm in enumerate(norm_set.norms):
+        known_kind = entity_kinds is None or norm.for_each in entity_kinds
+        if not known_kind:
+            kinds = ", ".join(sorted(entity_kinds)) or "none"
+            message = f"'{norm.for_each}' is not an entity kind here (kinds: {kinds}){hint(norm.for_each, entity_kinds)}"
+            problems.append(_problem(("norms", index, "for_each"), message, locate))
+        for field in NORM_EXPRESSIONS:
+            # With an unknown kind every self.<field> would be flagged too: check syntax only.
+            vocabulary = norm_set._vocabulary if known_kind else None
+            try:
+                compiled = norm_set._compile(index, field, vocabulary)
+            except NormsimError as exc:
+                problems += exc.flatten()
+                continue
+            if known_kind:
+                norm_set._compiled[(index, field)] = compiled
+    return problems
