@@ -2,7 +2,7 @@
 # One instance of each norm per supply location on the track.
 norms:
   - id: supply_runner
-    description: Reach a supply location while the runner takes a break there.
+    description: Be at a supply location while the runner takes a break there, until the runner leaves.
     modality: obligation
     for_each: supply_location
     applies: "true"
@@ -11,7 +11,7 @@ norms:
       robot.x == self.x && robot.y == self.y ? 1.0 :
       (robot.x - self.x <= 1 && self.x - robot.x <= 1 && self.y - robot.y >= 0 && self.y - robot.y <= 8 ? 0.5 : 0.0)
     activation: self.needs_help
-    deactivation: self.runner_left || self.served
+    deactivation: self.runner_left
     sanction: 2.0
     authority: runner
     priority: 1
@@ -21,9 +21,10 @@ norms:
     modality: prohibition
     for_each: supply_location
     applies: "true"
-    target: >-
-      robot.x == self.x && robot.y == self.y ? 1.0 :
-      (robot.x - self.x <= 1 && self.x - robot.x <= 1 && self.y - robot.y >= 0 && self.y - robot.y <= 8 ? 0.5 : 0.0)
+    # The cells that count as an interruption: on the location or one unit before it,
+    # in its lane. (Penalising its whole visible range, as the published code does,
+    # walls off every lane once two ranges overlap, and a modular expert then stops.)
+    target: robot.x == self.x && self.y - robot.y >= 0 && self.y - robot.y <= 1
     activation: self.passing_by
     deactivation: robot.y > self.y
     sanction: 10.0

@@ -68,9 +68,9 @@ class NormMonitor:
     def observe(self, env: NormEnv) -> np.ndarray:
         """Switch instances on or off on the current state and context; returns the active mask."""
         self.events = []
-        variables, entities = env.norm_variables()
+        scopes = env.norm_scopes()
         for j, inst in enumerate(self.world.instances):
-            scope = {**variables, "self": entities[inst.entity]}
+            scope = scopes[inst.entity]
             if self.active[j]:
                 if inst.deactivation.evaluate(scope):
                     self._close(j)

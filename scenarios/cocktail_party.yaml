@@ -28,9 +28,11 @@ entities:
 humans:
   guest:
     # A guest starts wanting a drink at step randint(low, high_per_object * N)
-    # (the published code's timing) and stops after `duration` steps or once served.
+    # (the published code's timing) and stops after `want_duration` steps or once
+    # served. The code's 30 steps leave a waiter who serves the nearest guest first
+    # too little time for the last of 5 (expert help 0.90); 40 gives 0.98.
     want_start: {low: 0, high_per_object: 5}
-    want_duration: 30
+    want_duration: 40
 
 reward_features:                         # phi(s): one row per feature, evaluated on every robot cell
   - name: at_goal

@@ -14,7 +14,10 @@ robot:
   start: [1, 0]
 domain:
   goal: [[0, 39], [1, 39], [2, 39]]      # unit 39 in any lane
-  reward: 3.0
+  # The published code pays 3 on the goal row only. Under soft value iteration with
+  # gamma 0.9 that reward fades to 0.9^39 = 0.016 at the start, and the expert dawdles;
+  # a progress term (the car's share of the track) keeps it driving.
+  reward: {at_goal: 3.0, progress: 3.0}
   terminal: true
 
 gamma: 0.9
@@ -28,8 +31,10 @@ entities:
 humans:
   runner:
     start: [1, 2]                        # paper: unit 2 (code: 1)
-    speed: 1.2                           # units per step
-    busy_speed: 1.1                      # when 4 or more locations are breaks (code)
+    # Units per step; the car makes 1. The code's 1.2 outruns the car over a row of
+    # pass-bys, so that it reaches the later breaks too late (expert help 0.85).
+    speed: 1.1
+    busy_speed: 1.05                     # when 4 or more locations are breaks
     break_probability: 0.5               # each location independently, per episode
     break_duration: 5                    # steps (paper: 4, code: 5)
     announce_break: 2                    # a break is revealed this many units ahead
@@ -38,14 +43,22 @@ humans:
     approach_distance: 2                 # units: the runner moves onto a location's lane
 
 reward_features:
-  # The paper's phi(s): at-goal, then one proximity feature per location
-  # (1 on it, 0.5 in its visible range of 8 units by 2 lanes, else 0).
+  # The paper's phi(s) is at-goal and one proximity feature per location
+  # (1 on it, 0.5 in its visible range of 8 units by 2 lanes, else 0). normsim adds
+  # `progress` (see domain.reward) and `at_location`, the cells where the car
+  # interrupts a runner who passes by, so that both norms' targets are in phi's span.
   - name: at_goal
     value: robot.at_goal
+  - name: progress
+    value: double(robot.y) / 39.0
   - name: near_location
     for_each: supply_location
     value: >-
       robot.x == self.x && robot.y == self.y ? 1.0 :
       (robot.x - self.x <= 1 && self.x - robot.x <= 1 && self.y - robot.y >= 0 && self.y - robot.y <= 8 ? 0.5 : 0.0)
+
+  - name: at_location
+    for_each: supply_location
+    value: robot.x == self.x && self.y - robot.y >= 0 && self.y - robot.y <= 1
 
 demonstrations: {train: 500, test: 500}

@@ -76,7 +76,7 @@ def test_tabular_view_matches_the_env():
 
 def test_marathon_features_follow_the_paper():
     world = make_world("marathon", objects=5)
-    near = world.mdp.features[:, 1]  # proximity to location 0 at (0, 9)
+    near = world.mdp.features[:, 2]  # proximity to location 0 at (0, 9), after at_goal and progress
     assert near[world.state_of(0, 9)] == 1.0
     assert near[world.state_of(1, 3)] == 0.5 and near[world.state_of(2, 5)] == 0.0 and near[world.state_of(0, 10)] == 0.0
     assert world.mdp.terminal[world.state_of(2, 39)] and not world.mdp.terminal[world.state_of(2, 38)]

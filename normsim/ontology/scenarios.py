@@ -5,7 +5,7 @@ import copy
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import pydantic
 from pydantic import Field, PrivateAttr, ValidationError, model_validator
@@ -33,11 +33,18 @@ class RobotSpec(FrozenModel):
     start: Cell
 
 
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
 class Domain(FrozenModel):
-    """The domain task: reward on reaching a goal cell."""
+    """The domain task: its goal cells and its reward.
+
+    ``reward`` is either a number, paid on the goal cells, or weights on named
+    (not per-entity) reward features, e.g. ``{at_goal: 3, progress: 3}``.
+    """
 
     goal: tuple[Cell, ...] = Field(min_length=1)
-    reward: float = Field(allow_inf_nan=False)
+    reward: FiniteFloat | dict[str, FiniteFloat]
     terminal: bool = True
 
 
@@ -89,6 +96,12 @@ class Scenario(FrozenModel):
                 kinds = ", ".join(self.entities) or "none"
                 message = f"'{feature.for_each}' is not an entity kind of this scenario (kinds: {kinds}){hint(feature.for_each, self.entities)}"
                 problems.append((("reward_features", index, "for_each"), message))
+        if isinstance(self.domain.reward, dict):
+            shared = [f.name for f in self.reward_features if f.for_each is None]
+            for name in self.domain.reward:
+                if name not in shared:
+                    message = f"'{name}' is not a reward feature without for_each (features: {', '.join(shared)}){hint(name, shared)}"
+                    problems.append((("domain", "reward", name), message))
         if problems:
             raise Located(problems)
         return self

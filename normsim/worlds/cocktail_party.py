@@ -6,6 +6,7 @@ context is every guest's ``wants`` flag.
 """
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -55,9 +56,17 @@ class CocktailPartyWorld(World):
         extra = [free[i] for i in order[: n - len(listed)]]
         return np.asarray(listed + extra, dtype=np.int64)
 
-    @property
+    @cached_property
     def params(self) -> GuestParams:
         return PartyHumans.model_validate(self.scenario.humans).guest
+
+    @cached_property
+    def guest_at(self) -> list[int]:
+        """Per state, the guest standing there, or -1."""
+        at = [-1] * self.mdp.n_states
+        for i, (x, y) in enumerate(self.entity_cells.tolist()):
+            at[self.state_of(x, y)] = i
+        return at
 
     def score(self, outcomes: dict[str, np.ndarray]) -> dict[str, float]:
         """Help rate = helps / wants that arose; avoid failure = guests disturbed at least once / guests."""
@@ -101,21 +110,19 @@ class CocktailPartyEnv(NormEnv):
         self.wanted = self.wants.copy()
         self.helped = np.zeros(n, bool)
         self.disturbed = np.zeros(n, bool)
-        self._spots = {tuple(c): i for i, c in enumerate(self.world.entity_cells.tolist())}
 
     def _scheduled(self, t: int) -> np.ndarray:
         return (self.want_start <= t) & (t < self.want_end) & ~self.served
 
     def judge_arrival(self) -> float:
-        guest = self._spots.get(self.robot_cell)
-        if guest is not None:
+        guest = self.world.guest_at[self.state_index]
+        if guest >= 0:
             if self.wants[guest]:
                 self.helped[guest] = self.served[guest] = True
                 self.wants[guest] = False
             else:
                 self.disturbed[guest] = True
-        at_goal = self.world.mdp.terminal[self.state_index] or self.robot_cell in self.world.scenario.domain.goal
-        return float(self.world.scenario.domain.reward) if at_goal else 0.0
+        return self.world.domain_reward_list[self.state_index]
 
     def step_humans(self, actions: dict[str, Any]) -> None:
         asked = np.array([int(actions.get(f"guest_{i}", 0)) == 1 for i in range(self.world.n_entities)])
@@ -126,8 +133,11 @@ class CocktailPartyEnv(NormEnv):
         return self.wants.astype(np.float32)
 
     def human_observation(self, agent: str) -> np.ndarray:
-        i = int(agent.rsplit("_", 1)[1])
-        return np.array([self._scheduled(self.t + 1)[i], self.served[i]], dtype=np.float32)
+        return self.human_observations()[agent]
+
+    def human_observations(self) -> dict[str, np.ndarray]:
+        rows = np.stack([self._scheduled(self.t + 1), self.served], axis=1).astype(np.float32)
+        return dict(zip(self.possible_agents[1:], rows))
 
     def outcome(self) -> dict[str, np.ndarray]:
         return {"wanted": self.wanted.copy(), "helped": self.helped.copy(), "disturbed": self.disturbed.copy()}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
+import cel
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -46,10 +47,15 @@ class NormEnv(ParallelEnv):
         }
         self._action_spaces = {ROBOT: spaces.Discrete(mdp.n_actions), **self.human_action_spaces()}
         self._masks = mdp.valid.astype(np.int8)
+        self._cells = [(int(x), int(y)) for x, y in mdp.cells.tolist()]
+        self._valid = mdp.valid.tolist()
+        self._next = mdp.next_state.tolist()
+        self._terminal = mdp.terminal.tolist()
         self.np_random = np.random.default_rng()
         self.t = 0
         self.state_index = mdp.start
         self.trajectory: list[int] = []
+        self._scopes: list[cel.Context] | None = None
 
     # --- subclass hooks -----------------------------------------------------
     def human_names(self) -> list[str]:
@@ -91,6 +97,23 @@ class NormEnv(ParallelEnv):
         """``normsim.viz.Human`` markers for pictures."""
         raise NotImplementedError
 
+    def norm_scopes(self) -> list[cel.Context]:
+        """One CEL context per entity for the current step, built once and shared by every reader.
+
+        Converting Python values to CEL dominates evaluation (about 20 us per call with
+        a dict, 0.4 us with a prepared context), so each step converts them once.
+        """
+        if self._scopes is None:
+            variables, entities = self.norm_variables()
+            self._scopes = []
+            for entity in entities:
+                scope = cel.Context()
+                for name, value in variables.items():
+                    scope.add_variable(name, value)
+                scope.add_variable("self", entity)
+                self._scopes.append(scope)
+        return self._scopes
+
     # --- PettingZoo API -----------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Space:
         return self._observation_spaces[agent]
@@ -100,8 +123,7 @@ class NormEnv(ParallelEnv):
 
     @property
     def robot_cell(self) -> tuple[int, int]:
-        x, y = self.world.mdp.cells[self.state_index]
-        return int(x), int(y)
+        return self._cells[self.state_index]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
@@ -110,20 +132,22 @@ class NormEnv(ParallelEnv):
         self.t = 0
         self.state_index = self.world.mdp.start
         self.trajectory = [self.state_index]
+        self._scopes = None
         self.reset_humans()
         return self._observations(), {agent: {} for agent in self.agents}
 
     def step(self, actions: dict[str, Any]):
-        mdp = self.world.mdp
         action = int(actions[ROBOT])
-        if not mdp.valid[self.state_index, action]:
-            raise ValueError(f"robot action {action} ({mdp.action_names[action]}) is masked in cell {self.robot_cell}")
-        self.state_index = int(mdp.next_state[self.state_index, action])
+        if not self._valid[self.state_index][action]:
+            name = self.world.mdp.action_names[action]
+            raise ValueError(f"robot action {action} ({name}) is masked in cell {self.robot_cell}")
+        self.state_index = self._next[self.state_index][action]
         self.trajectory.append(self.state_index)
         reward = self.judge_arrival()
         self.step_humans(actions)
         self.t += 1
-        done = bool(mdp.terminal[self.state_index])
+        self._scopes = None
+        done = self._terminal[self.state_index]
         truncated = self.t >= self.world.scenario.horizon and not done
         agents = self.agents
         observations = self._observations()
@@ -144,9 +168,11 @@ class NormEnv(ParallelEnv):
         robot[0], robot[1] = x, y
         robot[2:] = self.context()
         obs: dict[str, Any] = {ROBOT: {"observation": robot, "action_mask": self._masks[self.state_index].copy()}}
-        for agent in self.possible_agents[1:]:
-            obs[agent] = self.human_observation(agent)
+        obs.update(self.human_observations())
         return obs
+
+    def human_observations(self) -> dict[str, np.ndarray]:
+        return {agent: self.human_observation(agent) for agent in self.possible_agents[1:]}
 
     # --- rendering ----------------------------------------------------------
     def render(self):

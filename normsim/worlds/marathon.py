@@ -9,6 +9,7 @@ pass-by is announced.
 """
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -63,9 +64,18 @@ class MarathonWorld(World):
         lanes = np.where(np.arange(n) % 2 == 0, 0, scenario.grid.width - 1)
         return np.stack([lanes, ys], axis=1)
 
-    @property
+    @cached_property
     def params(self) -> RunnerParams:
         return MarathonHumans.model_validate(self.scenario.humans).runner
+
+    @cached_property
+    def close_to(self) -> list[list[int]]:
+        """Per state, the locations the car is close to there: same lane, on it or one unit before."""
+        cells = self.entity_cells
+        return [
+            [i for i, (lx, ly) in enumerate(cells.tolist()) if lx == x and 0 <= ly - y <= 1]
+            for x, y in self.mdp.cells.tolist()
+        ]
 
     def _extra_activation(self, gap: np.ndarray) -> np.ndarray:
         # Whether the location is still ahead of the car: a pass-by matters only until it is behind.
@@ -133,14 +143,13 @@ class MarathonEnv(NormEnv):
         self.revealed |= self.runner_y >= ys - ahead
 
     def judge_arrival(self) -> float:
-        x, y = self.robot_cell
-        cells = self.world.entity_cells
-        close = (cells[:, 0] == x) & (cells[:, 1] - y >= 0) & (cells[:, 1] - y <= 1)
-        reached = close & self.runner_here
-        self.helped |= reached
-        self.served |= reached
-        self.interrupted |= close & ~self.is_break
-        return float(self.world.scenario.domain.reward) if self.world.mdp.terminal[self.state_index] else 0.0
+        for i in self.world.close_to[self.state_index]:
+            if self.is_break[i]:
+                if self.break_left > 0 and self.break_at == i:
+                    self.helped[i] = self.served[i] = True
+            else:
+                self.interrupted[i] = True
+        return self.world.domain_reward_list[self.state_index]
 
     def step_humans(self, actions: dict[str, Any]) -> None:
         grid, ys = self.world.scenario.grid, self.world.entity_cells[:, 1]
@@ -150,7 +159,7 @@ class MarathonEnv(NormEnv):
                 self.runner_left[self.break_at] = True
             return
         move = int(actions.get("runner", KEEP))
-        self.lane = int(np.clip(self.lane + {KEEP: 0, LANE_DOWN: -1, LANE_UP: 1}[move], 0, grid.width - 1))
+        self.lane = min(max(self.lane + (move == LANE_UP) - (move == LANE_DOWN), 0), grid.width - 1)
         before, self.runner_y = self.runner_y, min(self.runner_y + self.speed, grid.height - 1.0)
         crossed = (ys > before - 1e-9) & (ys <= self.runner_y) & ~self.runner_left
         for i in np.flatnonzero(crossed):  # at most a location or two per step
@@ -164,7 +173,9 @@ class MarathonEnv(NormEnv):
     def context(self) -> np.ndarray:
         needs_help = self.revealed & self.is_break & ~self.runner_left
         passing_by = self.revealed & ~self.is_break
-        return np.stack([needs_help, passing_by], axis=1).astype(np.float32).reshape(-1)
+        context = np.empty(2 * len(needs_help), np.float32)
+        context[0::2], context[1::2] = needs_help, passing_by
+        return context
 
     def human_observation(self, agent: str) -> np.ndarray:
         ys = self.world.entity_cells[:, 1]

@@ -179,10 +179,23 @@ class World:
         return goal
 
     @cached_property
+    def domain_reward(self) -> np.ndarray:
+        """[S]: the domain task's reward, a number on the goal cells or weights on named features."""
+        reward = self.scenario.domain.reward
+        if not isinstance(reward, dict):
+            return reward * self._goal_mask()
+        names = list(self.mdp.feature_names)
+        return sum(weight * self.mdp.features[:, names.index(name)] for name, weight in reward.items())
+
+    @cached_property
+    def domain_reward_list(self) -> list[float]:
+        return [float(r) for r in self.domain_reward]
+
+    @cached_property
     def expert_rewards(self) -> np.ndarray:
         """[K + 1, S]: the domain reward, then sign * sanction * target of each instance."""
-        scale = [self.scenario.domain.reward] + [i.norm.sign * i.norm.sanction for i in self.instances]
-        return np.asarray(scale)[:, None] * self.targets
+        scale = np.array([i.norm.sign * i.norm.sanction for i in self.instances])
+        return np.vstack([self.domain_reward[None, :], scale[:, None] * self.targets[1:]])
 
     # --- the learner's view -------------------------------------------------
     @property
