@@ -75,7 +75,7 @@ def _robot_policy(spec: str, world):
     if spec == "random":
         return RandomPolicy()
     if Path(spec).is_dir():
-        from normsim.learners.training import load_model
+        from normsim.training import load_model
 
         return LearnerPolicy(load_model(spec, world), world)
     raise NormsimError(f"unknown policy {spec!r}: use expert, random or a trained model folder", field="--policy")
@@ -115,10 +115,103 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def _hyperparameters(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
+    import yaml
+
+    pairs = []
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise NormsimError(f"expected NAME=VALUE, got {item!r}", field="--hp")
+        pairs.append((key.strip(), yaml.safe_load(value)))
+    return tuple(pairs)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from normsim.demos import load_demonstrations
+    from normsim.training import TrainConfig, train
+
+    world = _world(args)
+    demos = load_demonstrations(args.demos)
+    config = TrainConfig(learner=args.learner, iterations=args.iterations, seed=args.seed, eval_every=args.eval_every,
+                         eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
+                         hyperparameters=_hyperparameters(args.hp))
+    try:
+        learner = train(world, demos, args.out, config, resume=args.resume)
+    except KeyboardInterrupt:
+        print(f"normsim: interrupted; the last complete iteration is saved in {args.out}/checkpoint.pt "
+              f"(continue with --resume)", file=sys.stderr)
+        return 130
+    print(f"{args.out}: {learner.name} trained for {learner.iteration} iterations on {demos.n_episodes} demonstrations")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from normsim.evaluation.rollout import LearnerPolicy
+    from normsim.training import evaluate_policy, load_model
+
+    world = _world(args)
+    learner = load_model(args.model, world)
+    result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, args.seed, progress=not args.json)
+    result = {"learner": learner.name, "iterations": learner.iteration, **result}
+    if args.json:
+        print(json.dumps(_jsonable(result), indent=2))
+    else:
+        _print_rates(learner.name, result)
+        _print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+    return 0
+
+
+def cmd_learners(args: argparse.Namespace) -> int:
+    from normsim.learners import available_learners
+
+    for name, cls in available_learners().items():
+        print(f"{name:<12} {cls.description}")
+    return 0
+
+
+def cmd_quickstart(args: argparse.Namespace) -> int:
+    """The small end-to-end job of README's first command."""
+    from normsim.demos import save_demonstrations
+    from normsim.evaluation.rollout import LearnerPolicy, rollout
+    from normsim.training import TrainConfig, evaluate_policy, train
+    from normsim.worlds import make_world
+
+    out = Path(args.out)
+    world = make_world("cocktail_party", objects=2)
+    print(f"1/3 expert demonstrations: {args.demos} episodes of the cocktail party with 2 guests")
+    demos = rollout(world, episodes=args.demos, seed=0, record=True, progress=True).demos
+    save_demonstrations(demos, out / "demos.npz")
+    print(f"2/3 CNIRL, {args.iterations} iterations")
+    learner = train(world, demos, out / "model", TrainConfig(iterations=args.iterations, seed=0))
+    print(f"3/3 evaluation on {args.episodes} held-out episodes")
+    result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, seed=1)
+    _print_rates("cnirl", result)
+    _print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+    print(f"pictures and checkpoint in {out / 'model'}")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from normsim.experiments import FIGURES
+
+    if args.figure not in FIGURES:
+        raise NormsimError(f"unknown figure {args.figure!r} (known: {', '.join(FIGURES)})", field="figure")
+    paths = FIGURES[args.figure](Path(args.out), quick=args.quick)
+    for path in paths:
+        print(path)
+    return 0
+
+
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "validate": cmd_validate,
     "demos": cmd_demos,
     "rollout": cmd_rollout,
+    "train": cmd_train,
+    "evaluate": cmd_evaluate,
+    "learners": cmd_learners,
+    "quickstart": cmd_quickstart,
+    "reproduce": cmd_reproduce,
 }
 
 
@@ -149,6 +242,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--render", metavar="FILE.gif", help="save the first episode as an animated GIF")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("train", help="fit a learner to demonstrations")
+    _scenario_args(p)
+    p.add_argument("--learner", default="cnirl", help="see `normsim learners`")
+    p.add_argument("--demos", required=True, help="a file written by `normsim demos`")
+    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="the model folder")
+    p.add_argument("--eval-every", type=int, default=0, metavar="K",
+                   help="every K iterations, score the learned policy beside the expert on held-out episodes")
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--checkpoint-every", type=int, default=10)
+    p.add_argument("--resume", action="store_true", help="continue from the folder's checkpoint")
+    p.add_argument("--hp", action="append", metavar="NAME=VALUE", help="a learner hyperparameter")
+
+    p = sub.add_parser("evaluate", help="score a trained model beside the expert on held-out episodes")
+    _scenario_args(p)
+    p.add_argument("--model", required=True, help="a folder written by `normsim train`")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    sub.add_parser("learners", help="list the learners (built in and installed)")
+
+    p = sub.add_parser("quickstart", help="a small end-to-end run: demonstrations, CNIRL, evaluation")
+    p.add_argument("--out", default="runs/quickstart")
+    p.add_argument("--demos", type=int, default=100)
+    p.add_argument("--iterations", type=int, default=150)
+    p.add_argument("--episodes", type=int, default=100)
+
+    p = sub.add_parser("reproduce", help="a figure of the paper: fig4 (more with the baselines)")
+    p.add_argument("figure")
+    p.add_argument("--quick", action="store_true", help="a small version that runs in minutes")
+    p.add_argument("--out", required=True)
     return parser
 
 

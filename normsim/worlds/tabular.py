@@ -66,6 +66,9 @@ class LearningProblem:
     context_size: int  # C: length of a step's context vector
     activation_size: int  # F: length of the activation network's input
     activation_features: ActivationFeatures  # (states [T], contexts [T, C]) -> [T, F] float32
+    feature_entities: tuple[int | None, ...] = ()  # per phi column: the entity it belongs to, or None if shared
+    entity_reached: np.ndarray | None = None  # [N, S] bool: the robot reaches entity i's target in state s
+    context_names: tuple[str, ...] = ()  # per entity, its context columns (C = N * len)
 
     @property
     def n_rewards(self) -> int:

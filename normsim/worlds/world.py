@@ -228,4 +228,22 @@ class World:
             context_size=self.context_size,
             activation_size=self.activation_size,
             activation_features=self.activation_features,
+            feature_entities=self.feature_entities,
+            entity_reached=self.entity_reached,
+            context_names=self.context_names,
         )
+
+    @property
+    def feature_entities(self) -> tuple[int | None, ...]:
+        entities: list[int | None] = []
+        for feature in self.scenario.reward_features:
+            entities += list(range(self.n_entities)) if feature.for_each else [None]
+        return tuple(entities)
+
+    @cached_property
+    def entity_reached(self) -> np.ndarray:
+        """[N, S]: some norm instance bound to entity i has its full target value in state s."""
+        reached = np.zeros((self.n_entities, self.mdp.n_states), bool)
+        for inst in self.instances:
+            reached[inst.entity] |= self.targets[inst.index] >= 1.0
+        return reached

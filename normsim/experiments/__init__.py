@@ -1,0 +1,9 @@
+"""The paper's figures as functions of an output folder: ``FIGURES[name](out, quick=...)``."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+from normsim.experiments import fig4
+
+FIGURES: dict[str, Callable[..., list[Path]]] = {"fig4": fig4.run}
