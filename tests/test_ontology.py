@@ -213,13 +213,13 @@ def test_shipped_files_validate(capsys, monkeypatch):
 def test_shipped_scenario_contents():
     party = load_scenario("cocktail_party")
     assert party.grid.width == 15 and party.robot.start == (4, 0) and party.domain.goal == ((14, 14),)
-    assert party.humans_config.guest.want_duration == 30
+    assert party.humans_config.guest.want_duration == 40
     assert party.norms_path == (SCENARIOS / "../norms/cocktail_party.yaml").resolve()
     norm_set = party.load_norms()
     assert norm_set.ids == ("serve_guest", "do_not_disturb")
     assert [n.sign for n in norm_set.norms] == [1, -1]
     marathon = load_scenario(SCENARIOS / "marathon.yaml")
-    assert marathon.humans_config.runner.speed == 1.2
+    assert marathon.humans_config.runner.speed == 1.1
     assert len(marathon.entities["supply_location"]) == 5
 
 
@@ -271,13 +271,13 @@ def test_override_objects():
 
 
 def test_dotted_and_string_overrides():
-    scenario = load_scenario("cocktail_party", {"humans.guest.want_duration": 40, "gamma": "0.9", "domain.goal": "[[3, 3]]"})
-    assert scenario.humans_config.guest.want_duration == 40
+    scenario = load_scenario("cocktail_party", {"humans.guest.want_duration": 25, "gamma": "0.9", "domain.goal": "[[3, 3]]"})
+    assert scenario.humans_config.guest.want_duration == 25
     assert scenario.gamma == 0.9 and scenario.domain.goal == ((3, 3),)
-    assert "want_duration: 40" in scenario.resolved_yaml()
-    assert scenario.overrides["humans.guest.want_duration"] == 40
+    assert "want_duration: 25" in scenario.resolved_yaml()
+    assert scenario.overrides["humans.guest.want_duration"] == 25
     assert load_scenario(scenario.source_path, scenario.overrides) == scenario
-    assert load_scenario("cocktail_party").humans["guest"]["want_duration"] == 30
+    assert load_scenario("cocktail_party").humans["guest"]["want_duration"] == 40
 
 
 def test_override_of_a_missing_key():
