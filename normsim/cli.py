@@ -279,8 +279,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def use_threads() -> None:
+    """One torch thread unless NORMSIM_THREADS says otherwise.
+
+    normsim's tensors are small ([K+1, S, A] with S in the hundreds); on them thread
+    start-up and hand-off cost more than the work, and on a loaded 2-core machine a
+    2-thread elementwise op was measured 600x slower than the same op on one thread.
+    """
+    import os
+
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("NORMSIM_THREADS", "1")))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command not in {"validate", "learners"}:
+        use_threads()
     try:
         return COMMANDS[args.command](args)
     except NormsimError as error:
