@@ -162,6 +162,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export_norms(args: argparse.Namespace) -> int:
+    from normsim.export import cmd_export_norms as export_norms_command
+
+    return export_norms_command(args)
+
+
 def cmd_learners(args: argparse.Namespace) -> int:
     from normsim.learners import available_learners
 
@@ -209,6 +215,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "rollout": cmd_rollout,
     "train": cmd_train,
     "evaluate": cmd_evaluate,
+    "export-norms": cmd_export_norms,
     "learners": cmd_learners,
     "quickstart": cmd_quickstart,
     "reproduce": cmd_reproduce,
@@ -263,6 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    from normsim.export import add_export_parser
+
+    add_export_parser(sub)
 
     sub.add_parser("learners", help="list the learners (built in and installed)")
 

@@ -13,8 +13,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from normsim.errors import OntologyError
-from normsim.ontology import CompiledExpression, Norm, NormSet, Scenario, compile_expression
+from normsim.ontology import CompiledExpression, Norm, NormSet, Scenario
 from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
 
 # Grid moves by action name: (dx, dy).
@@ -67,10 +66,7 @@ class World:
         """The first N listed cells of the world's entity kind (worlds extend past the list)."""
         cells = np.asarray(scenario.entities[self.kind], dtype=np.int64).reshape(-1, 2)
         if scenario.objects > len(cells):
-            raise OntologyError(
-                f"{scenario.objects} objects asked for, {len(cells)} cells listed",
-                field=f"entities.{self.kind}",
-            )
+            raise scenario.error(("entities", self.kind), f"{scenario.objects} objects asked for, {len(cells)} cells listed")
         return cells[: scenario.objects]
 
     def state_of(self, x: int, y: int) -> int:
@@ -95,6 +91,10 @@ class World:
         next_state[terminal] = np.arange(len(cells))[terminal, None]
         valid[terminal] = False
         valid[terminal, loop] = True
+        stuck = np.flatnonzero(~valid.any(1))
+        if len(stuck):  # the planners need an action in every state
+            x, y = (int(v) for v in cells[stuck[0]])
+            raise sc.error(("actions",), f"cell ({x}, {y}) has no valid action ({len(stuck)} cells in all): add 'stay' or the moves that leave it")
         features, names = self._reward_features(cells, goal)
         return TabularMDP(
             next_state=next_state.astype(np.int64),
@@ -123,7 +123,8 @@ class World:
             if isinstance(value, bool):
                 value = float(value)
             if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-                raise expr.error(f"must give a boolean or a number in [0, 1], gave {value!r} at robot cell {tuple(cell)}")
+                where = tuple(int(v) for v in cell)
+                raise expr.error(f"must give a boolean or a number in [0, 1], gave {value!r} at robot cell {where}")
             values[s] = value
         return values
 

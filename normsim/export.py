@@ -1,0 +1,378 @@
+"""Write what a learner recovered back as a norm file: ``normsim export-norms``.
+
+Any learner with per-function reward maps (``rewards()``) and activations
+(``activations(states, contexts)``) can be exported; CNIRL has both. The exported file is
+an ordinary norm file (``normsim validate`` accepts it) whose expert behaves like the
+learned policy. How each part is read off the model:
+
+Which norm a reward function is
+    A learner's K reward slots are anonymous: nothing makes slot "serve_guest[0]" learn
+    guest 0's obligation (CNIRL trained on a party routinely permutes them). So slots are
+    not read by their labels. Each learned reward ``R_k(s)`` is regressed (least squares,
+    over every cell) on an intercept, the scenario's domain reward ``D(s)`` and every
+    *target map* the original norm file defines (``applies * target`` per distinct
+    (applies, target) pair, "form" below, per entity ``e``): ``R_k ~ b_k + d_k D +
+    sum_{f,e} C_kfe T_fe``. At a step with activation weights ``w_k(s, c)`` the learned
+    mixture then pays ``u_fe = sum_k w_k C_kfe`` for reaching entity e's target of form f
+    and ``u_0 = sum_k w_k d_k`` for the domain. (The intercept is dropped: a constant
+    reward shifts every action's Q alike.) ``u_fe > 0`` is an obligation, ``< 0`` a
+    prohibition: each (form, sign) that the model uses becomes one norm (used: its
+    largest status-group mean of ``sign * u``, times ``beta / expert_beta``, reaches
+    ``min_sanction``).
+
+Activation (a CEL condition on the entity's status fields)
+    The learned policy is rolled out on ``episodes`` held-out episodes (seed stream
+    ``seed + EXPORT_SEED_OFFSET``, neither the demonstrations' nor evaluation's). Every
+    (step, entity) pair is grouped by the entity's boolean status fields at that step
+    (guest: ``wants``, ``served``); a group counts as active when its mean of
+    ``sign * u_fe`` is at least ``threshold`` (0.5) times the largest group mean. The
+    condition written is the shortest disjunction of at most two conjunctions of status
+    literals that misclassifies the fewest pairs (unseen combinations are free);
+    deactivation is its negation, so an exported instance is active exactly while its
+    condition holds.
+
+Sanction (scale: the expert's beta is not the learner's)
+    The learner acts on ``beta * Qbar`` with its own beta (scenario ``beta``), the exported
+    expert on ``expert_beta / n * sum Q_{expert_beta}(R)`` over its equal-weight mixture of
+    n functions, with the scenario's fixed domain reward. Soft value iteration is
+    homogeneous, ``Q_beta(c R) = c Q_{c beta}(R)``, so multiplying every learned reward by
+    ``beta / expert_beta`` gives a model with the same policy at the expert's temperature;
+    but the 1/n weights and the fixed domain reward leave only the *ratio* of a norm's pay
+    to the domain's free. Hence two steps:
+
+    1. closed form: ``s = mean(u) / mean(u_0)`` over the held-out pairs where the exported
+       instance is active (for obligations, each step's best-paid entity, the one the
+       expert pursues): the learned pay for the target relative to the learned pay for the
+       domain at the same steps;
+    2. calibration: each norm's ``s`` is scaled by a factor in 2^[-3, 3] (coordinate
+       ascent, 13 values, 3 sweeps) to maximise the mean over the held-out steps of
+       ``sum_a p_learned(a) log p_expert(a)``, the exported expert computed exactly as
+       ``NormExpert`` does (its mixture weights, soft VI at ``expert_beta``). The linear
+       read-out of step 1 ignores that soft VI is not additive over rewards; this step
+       matches behaviour directly (each candidate is one batched soft VI: an instance's Q
+       depends only on its own sanction).
+
+    ``applies``, ``target``, ``for_each``, ``authority`` and ``priority`` come from the
+    original norm of that form (they are not learned). The header records the fit: the
+    log-likelihood before and after calibration and the learned policy's own (its
+    negative entropy, the best any expert could reach).
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from normsim.errors import NormsimError
+
+if TYPE_CHECKING:  # the rest is imported where it is used: `normsim` builds this parser for every command
+    from normsim.ontology import Norm
+    from normsim.worlds import World
+
+EXPORT_SEED_OFFSET = 2_000_003  # held-out rollouts for the activation fit: their own seed stream
+SIGNS = {"obligation": 1.0, "prohibition": -1.0}
+
+
+@dataclass
+class ExportResult:
+    path: Path
+    norms: list[dict[str, Any]]  # as written
+    fit: dict[str, float]  # mean log-likelihood of the learned policy's choices: closed_form, calibrated, self
+    steps: int  # held-out (step) rows the activations were fitted on
+    header: str = field(repr=False, default="")
+
+
+# --- held-out data ------------------------------------------------------------------------
+def _status_fields(world: World) -> list[str]:
+    from normsim.ontology import WORLDS
+
+    fields = WORLDS[world.scenario.world].vocabulary.entity_fields.get(world.kind, {})
+    return [name for name, kind in fields.items() if kind is bool]
+
+
+def _held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The learned policy's own steps: states [T], contexts [T, C], entity statuses [T, N, F] bool."""
+    from normsim.evaluation.rollout import LearnerPolicy, episode_seed
+    from normsim.worlds import ROBOT, make_env, scripted_policy
+
+    fields = _status_fields(world)
+    env = make_env(world)
+    robot = LearnerPolicy(learner, world)
+    humans = {agent: scripted_policy(env, agent) for agent in env.possible_agents[1:]}
+    states, contexts, statuses = [], [], []
+    for e in range(episodes):
+        s = episode_seed(seed, e)
+        observations, _ = env.reset(seed=s)
+        robot.reset(env, ROBOT, np.random.default_rng([s, 0]))
+        for i, (agent, policy) in enumerate(humans.items(), start=1):
+            policy.reset(env, agent, np.random.default_rng([s, i]))
+        while env.agents:
+            _, entities = env.norm_variables()
+            statuses.append([[bool(entity[f]) for f in fields] for entity in entities])
+            states.append(env.state_index)
+            contexts.append(observations[ROBOT]["observation"][2:])
+            actions = {agent: humans[agent].act(observations[agent]) for agent in env.agents[1:]}
+            actions[ROBOT] = robot.act(observations[ROBOT])
+            observations, *_ = env.step(actions)
+    n, f = world.n_entities, len(fields)
+    return (np.asarray(states, np.int64), np.asarray(contexts, np.float32).reshape(len(states), -1),
+            np.asarray(statuses, bool).reshape(len(states), n, f))
+
+
+# --- the reward read-out ------------------------------------------------------------------
+def _forms(world: World) -> list[tuple[Norm, np.ndarray]]:
+    """Distinct (applies, target) pairs of the original norms: (first norm with it, maps [N, S])."""
+    forms: dict[tuple[str, str], tuple[Norm, np.ndarray]] = {}
+    for inst in world.instances:
+        key = (inst.norm.applies, inst.norm.target)
+        norm, rows = forms.setdefault(key, (inst.norm, np.zeros((world.n_entities, world.mdp.n_states))))
+        if norm.id == inst.norm.id:
+            rows[inst.entity] = world.targets[inst.index]
+    return list(forms.values())
+
+
+def _read_rewards(world: World, rewards: np.ndarray, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least squares ``R_k ~ b + d D + sum C T``: domain coefficients [K+1], target ones [F, N, K+1]."""
+    F, N, S = maps.shape
+    X = np.column_stack([np.ones(S), world.domain_reward, maps.reshape(F * N, S).T])  # [S, 2 + F N]
+    coef, *_ = np.linalg.lstsq(X, rewards.T, rcond=None)  # [2 + F N, K+1]
+    return coef[1], coef[2:].reshape(F, N, -1)
+
+
+# --- fitting a condition ----------------------------------------------------------------
+# A condition is a tuple of terms (a disjunction); a term is one value per status field:
+# 1 (the field holds), 0 (it does not) or -1 (not tested). () is "false", ((-1, ...),) "true".
+Condition = tuple[tuple[int, ...], ...]
+
+
+def _fit_condition(keys: np.ndarray, labels: np.ndarray, counts: np.ndarray) -> Condition:
+    """Fewest weighted misclassified rows, then fewest literals, over DNFs of at most two terms.
+
+    ``keys`` [G, F] bool: the status combinations seen; ``labels`` [G] bool; ``counts`` [G].
+    """
+    F = keys.shape[1]
+    listed = list(itertools.product((-1, 1, 0), repeat=F))
+    terms = np.array(listed, np.int64).reshape(len(listed), F)  # [T, F]
+    as_term = lambda i: tuple(int(v) for v in terms[i])  # noqa: E731
+    match = ((terms[:, None, :] < 0) | (terms[:, None, :] == keys[None].astype(np.int64))).all(-1)  # [T, G]
+    size = (terms >= 0).sum(1)
+    single_err = (match != labels) @ counts  # [T]
+    best: tuple[float, int, Condition] = (float(labels @ counts), 0, ())  # "false"
+    i = int(np.lexsort((size, single_err))[0])
+    best = min(best, (float(single_err[i]), int(size[i]), (as_term(i),)))
+    if 0 < F <= 5:  # pairs: 3^F squared candidates, a few tens of thousands at most
+        either = match[:, None, :] | match[None, :, :]  # [T, T, G]
+        pair_err = (either != labels) @ counts
+        pair_size = size[:, None] + size[None, :] + 1
+        upper = np.triu(np.ones_like(pair_err, bool), 1)
+        flat = np.flatnonzero(upper)
+        j = flat[np.lexsort((pair_size.ravel()[flat], pair_err.ravel()[flat]))[0]]
+        a, b = divmod(int(j), len(terms))
+        best = min(best, (float(pair_err.ravel()[j]), int(pair_size.ravel()[j]), (as_term(a), as_term(b))))
+    return best[2]
+
+
+def _holds(condition: Condition, statuses: np.ndarray) -> np.ndarray:
+    """The condition on statuses [..., F] bool."""
+    out = np.zeros(statuses.shape[:-1], bool)
+    for term in condition:
+        t = np.asarray(term)
+        out |= ((t < 0) | (t == statuses)).all(-1)
+    return out
+
+
+def _cel(fields: list[str], condition: Condition, negate: bool = False) -> str:
+    """The condition (or its negation) as CEL on ``self``'s status fields."""
+    def literal(f: str, v: int, flip: bool) -> str:
+        return f"self.{f}" if bool(v) != flip else f"!self.{f}"
+
+    terms = [[(f, v) for f, v in zip(fields, term) if v >= 0] for term in condition]
+    if not terms:
+        return "true" if negate else "false"
+    if not all(terms):  # a term without literals: always true
+        return "false" if negate else "true"
+    if len(terms) == 1 and len(terms[0]) == 1:
+        return literal(*terms[0][0], negate)
+    conjunctions = [" && ".join(literal(f, v, False) for f, v in t) for t in terms]
+    text = " || ".join(c if len(conjunctions) == 1 or " && " not in c else f"({c})" for c in conjunctions)
+    return f"!({text})" if negate else text
+
+
+# --- the export ------------------------------------------------------------------------------
+def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, episodes: int = 100, seed: int = 0,
+                 threshold: float = 0.5, min_sanction: float = 0.05) -> ExportResult:
+    """Write the norm file a trained model amounts to (see the module docstring); atomically."""
+    from normsim.ontology import dump_yaml, write_atomic
+    from normsim.training import load_model, read_model_info
+    from normsim.worlds import make_world
+
+    learner = load_model(model_dir, world)
+    info = read_model_info(model_dir)
+    try:
+        rewards = np.asarray(learner.rewards(), np.float64)
+        learner.activations(np.array([world.mdp.start]), np.zeros((1, world.context_size), np.float32))
+    except NotImplementedError:
+        raise NormsimError(f"learner {learner.name!r} has no per-norm rewards and activations to export; "
+                           f"export-norms reads models such as cnirl", field="--model") from None
+    beta, beta_e = world.scenario.beta, world.scenario.expert_beta
+    fields = _status_fields(world)
+    states, contexts, statuses = _held_out(world, learner, episodes, seed + EXPORT_SEED_OFFSET)
+    weights = learner.activations(states, contexts)  # [T, K+1]
+    forms = _forms(world)
+    d, C = _read_rewards(world, rewards, np.stack([maps for _, maps in forms]))
+    U = np.einsum("tk,fnk->tfn", weights, C)  # learned pay for each form's target of each entity
+    u0 = weights @ d
+
+    codes = statuses @ (1 << np.arange(len(fields)))  # [T, N] one integer per status combination
+    found: list[dict[str, Any]] = []
+    for f, (norm, _) in enumerate(forms):
+        for modality, sign in SIGNS.items():
+            score = sign * U[:, f, :]
+            groups, inverse, counts = np.unique(codes.ravel(), return_inverse=True, return_counts=True)
+            means = np.bincount(inverse, weights=score.ravel()) / counts
+            peak = means.max()
+            if peak * beta / beta_e < min_sanction:  # in the expert's units (soft VI homogeneity)
+                continue  # the model never pays this form with this sign: no such norm
+            keys = ((groups[:, None] >> np.arange(len(fields))) & 1).astype(bool)
+            condition = _fit_condition(keys, means >= threshold * peak, counts)
+            found.append({"norm": norm, "modality": modality, "score": score, "condition": _cel(fields, condition),
+                          "deactivation": _cel(fields, condition, negate=True), "active": _holds(condition, statuses)})
+
+    originals = {(norm.applies, norm.target, norm.modality): norm for norm in world.norm_set.norms}
+    norms_out = []
+    for x in found:
+        norm, active = x["norm"], x["active"]
+        if x["modality"] == "obligation":  # per step, the best-paid active entity: the one the expert pursues
+            steps = np.flatnonzero(active.any(1))
+            paid = np.where(active, x["score"], -np.inf)[steps].max(1)
+        else:
+            steps, entities = np.nonzero(active)
+            paid = x["score"][steps, entities]
+        ratio = paid.mean() / u0[steps].mean() if steps.size and u0[steps].mean() > 0 else 0.0
+        same = originals.get((norm.applies, norm.target, x["modality"]))
+        norms_out.append({
+            "id": same.id if same else f"learned_{x['modality']}_{norm.id}",
+            "description": f"Exported from {learner.name}: {x['modality']} on the target of {norm.id}, "
+                           f"active while {x['condition']}.",
+            "modality": x["modality"], "for_each": norm.for_each, "applies": norm.applies, "target": norm.target,
+            "activation": x["condition"], "deactivation": x["deactivation"],
+            "sanction": float(ratio) if ratio > min_sanction else 1.0,  # the closed form; calibrated below
+            "authority": (same or norm).authority, "priority": (same or norm).priority,
+        })
+    if not norms_out:
+        raise NormsimError("the model pays no norm target with either sign: nothing to export", field="--model")
+
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out_path.parent) as tmp:  # a provisional file, to build its world
+        provisional = Path(tmp) / "norms.yaml"
+        write_atomic(provisional, dump_yaml({"norms": norms_out}))
+        exported = make_world(world.scenario, norms=str(provisional))
+        active = np.concatenate([x["active"] for x in found], axis=1)  # [T, K'] in the world's instance order
+        fit = _calibrate(exported, norms_out, states, active, learner.action_probabilities(states, contexts))
+    for norm, sanction in zip(norms_out, fit.pop("sanctions")):
+        norm["sanction"] = round(float(sanction), 4)
+    header = (
+        f"# Exported by `normsim export-norms` from the model {Path(model_dir)} ({learner.name}, "
+        f"{learner.iteration} iterations, seed {info['seed']}),\n"
+        f"# trained on scenario {world.scenario.name} with {world.n_entities} {world.kind} "
+        f"(norm file {world.scenario.norms_path.name}). Read off the model, not written by hand.\n"
+        f"# Fitted on {len(states)} steps of {episodes} held-out episodes of the learned policy (seed {seed}): activation\n"
+        f"# at threshold {threshold:g}; sanctions calibrated at expert_beta {world.scenario.expert_beta:g}. Mean log-likelihood of\n"
+        f"# the learned policy's choices under this expert: {fit['calibrated']:.4f} (closed form {fit['closed_form']:.4f}; "
+        f"the policy itself {fit['self']:.4f}).\n"
+    )
+    write_atomic(out_path, header + dump_yaml({"norms": norms_out}))
+    return ExportResult(out_path, norms_out, fit, len(states), header)
+
+
+def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndarray, active: np.ndarray,
+               learned: np.ndarray, steps: int = 13, sweeps: int = 3) -> dict[str, Any]:
+    """Scale each norm's sanction (coordinate ascent over ``factors`` of its closed form) to maximise
+    the mean over held-out steps of sum_a p_learned(a) log p_expert(a): the exported expert's own
+    mixture weights and soft Q at expert_beta. Per-instance Q's are separable in their sanction, so
+    each candidate is solved once (one batched soft VI) and the mixture is additive per norm."""
+    from normsim.expert import norm_weights
+    from normsim.planning import solve_q
+
+    factors = 2.0 ** np.linspace(-3, 3, steps)
+    mdp, beta_e, N = exported.mdp, exported.scenario.expert_beta, exported.n_entities
+    cells = [tuple(c) for c in mdp.cells[states].tolist()]
+    w = np.stack([norm_weights(exported, a, c) for a, c in zip(active, cells)])  # [T, K'+1], the expert's rule
+    M, G = len(norms_out), len(factors)
+    base = np.array([SIGNS[n["modality"]] * n["sanction"] for n in norms_out])  # [M]
+    maps = exported.targets[1:].reshape(M, N, -1)  # [M, N, S]
+    R = np.concatenate([exported.domain_reward[None], (base[:, None, None, None] * factors[None, :, None, None]
+                                                       * maps[:, None]).reshape(M * G * N, -1)])
+    Q = solve_q(mdp, R, beta_e)[:, states]  # [1 + M G N, T, A]
+    Qm = Q[1:].reshape(M, G, N, len(states), -1)
+    parts = np.einsum("tmn,mgnta->mgta", w[:, 1:].reshape(-1, M, N), Qm)  # each norm's share of Qbar
+    domain = w[:, :1] * Q[0]
+    valid = mdp.valid[states]
+
+    def score(choice: list[int]) -> float:
+        logits = np.where(valid, beta_e * (domain + sum(parts[m, g] for m, g in enumerate(choice))), -np.inf)
+        log_p = logits - logits.max(1, keepdims=True)
+        log_p = np.where(valid, log_p - np.log(np.exp(log_p).sum(1, keepdims=True)), 0.0)
+        return float((learned * log_p).sum(1).mean())
+
+    choice = [G // 2] * M  # factor 1: the closed form
+    closed = score(choice)
+    for _ in range(sweeps):
+        for m in range(M):
+            choice[m] = max(range(G), key=lambda g: score(choice[:m] + [g] + choice[m + 1:]))
+    own = float(np.where(learned > 0, learned * np.log(np.where(learned > 0, learned, 1.0)), 0.0).sum(1).mean())
+    return {"sanctions": np.abs(base) * factors[choice], "closed_form": closed,
+            "calibrated": score(choice), "self": own}
+
+
+def compare_exported(world: World, model_dir: str | Path, norm_file: str | Path, episodes: int, seed: int = 0) -> dict[str, dict]:
+    """The learned policy's and the exported norms' expert's rates on the same held-out episodes."""
+    from normsim.evaluation.rollout import LearnerPolicy, rollout
+    from normsim.expert import NormExpert
+    from normsim.training import EVAL_SEED_OFFSET, load_model
+    from normsim.worlds import make_world
+
+    eval_seed = seed + EVAL_SEED_OFFSET
+    learned = rollout(world, LearnerPolicy(load_model(model_dir, world), world), episodes=episodes, seed=eval_seed)
+    exported_world = make_world(world.scenario, norms=str(Path(norm_file).resolve()))
+    exported = rollout(exported_world, NormExpert(exported_world), episodes=episodes, seed=eval_seed)
+    return {"learned": learned.metrics, "exported": exported.metrics}
+
+
+# --- the command (wired into normsim.cli) ----------------------------------------------------
+def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from normsim.cli import _scenario_args  # here, not at import: cli imports this module
+
+    p = subparsers.add_parser("export-norms", help="write a trained model back as a norm file")
+    _scenario_args(p)
+    p.add_argument("--model", required=True, help="a folder written by `normsim train` (a learner with rewards and activations)")
+    p.add_argument("--out", required=True, help="the norm file to write (YAML)")
+    p.add_argument("--episodes", type=int, default=100, help="held-out episodes of the learned policy to fit activations on")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threshold", type=float, default=0.5, help="a status counts as active at this share of the peak pay")
+    p.add_argument("--compare", type=int, default=0, metavar="N",
+                   help="then score the exported expert beside the learned policy on N held-out episodes")
+    return p
+
+
+def cmd_export_norms(args: argparse.Namespace) -> int:
+    from normsim.cli import _print_rates, _world
+
+    world = _world(args)
+    result = export_norms(args.model, world, args.out, episodes=args.episodes, seed=args.seed, threshold=args.threshold)
+    print(f"{result.path}: {len(result.norms)} norms from {args.model} "
+          f"(fitted on {result.steps} held-out steps; log-likelihood of the learned choices {result.fit['calibrated']:.4f}, "
+          f"the policy's own {result.fit['self']:.4f})")
+    for norm in result.norms:
+        print(f"  {norm['id']:<20} {norm['modality']:<12} sanction {norm['sanction']:<8g} activation {norm['activation']}")
+    if args.compare:
+        rates = compare_exported(world, args.model, args.out, args.compare, args.seed)
+        _print_rates("learned", rates["learned"])
+        _print_rates("exported", rates["exported"])
+    return 0
