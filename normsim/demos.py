@@ -70,14 +70,19 @@ def save_demonstrations(demos: Demonstrations, path: str | os.PathLike) -> Path:
         **{key: np.asarray(getattr(demos, key), dtype) for key, dtype in _STEP_DTYPES.items()},
         **{f"outcome.{key}": np.asarray(value) for key, value in sorted(demos.outcomes.items())},
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as error:  # an unwritable folder, a file where the folder should be, ...
+        raise DemonstrationsError(f"cannot write here: {error.strerror or error}", file=str(path)) from None
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez_compressed(f, **arrays)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as error:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(error, OSError):  # a full disk, a folder by the file's name, ...
+            raise DemonstrationsError(f"cannot write: {error.strerror or error}", file=str(path)) from None
         raise
     return path
 
@@ -92,10 +97,14 @@ def load_demonstrations(path: str | os.PathLike) -> Demonstrations:
     except FileNotFoundError:
         raise fail(None, "no such file") from None
     except Exception as error:  # zipfile, ValueError, OSError: all mean "not a demonstrations file"
-        raise fail(None, f"not a readable .npz archive ({type(error).__name__}: {error})") from None
+        first = next((line.strip() for line in str(error).splitlines() if line.strip()), "")  # one line per problem
+        raise fail(None, f"not a readable .npz archive ({type(error).__name__}: {first[:300]})") from None
     for key in ("format", "version", "scenario", "seed", *_STEP_DTYPES):
         if key not in arrays:
             raise fail(key, "missing")
+    for key, value in arrays.items():  # a member without the .npy header comes back as raw bytes
+        if not isinstance(value, np.ndarray):
+            raise fail(key, "not a .npy array")
     if arrays["format"].shape != () or str(arrays["format"]) != FORMAT:
         raise fail("format", f"expected {FORMAT!r}, found {arrays['format']!r}")
     if arrays["version"].shape != () or arrays["version"].dtype.kind not in "iu" or int(arrays["version"]) != FORMAT_VERSION:
@@ -113,6 +122,10 @@ def load_demonstrations(path: str | os.PathLike) -> Demonstrations:
         raise fail("actions", f"must match states {states.shape} with indices >= 0, shape {actions.shape}")
     if contexts.ndim != 2 or len(contexts) != steps or not np.isfinite(contexts).all():
         raise fail("contexts", f"must be finite with shape [{steps}, C], shape {contexts.shape}")
+    if arrays["seed"].shape != () or arrays["seed"].dtype.kind not in "iu":
+        raise fail("seed", f"must be one integer, found {arrays['seed']!r}")
+    if arrays["scenario"].shape != () or arrays["scenario"].dtype.kind != "U":
+        raise fail("scenario", f"must be the scenario's YAML text, found {arrays['scenario'].dtype} {arrays['scenario'].shape}")
     episodes = len(offsets) - 1
     outcomes = {key.split(".", 1)[1]: value for key, value in arrays.items() if key.startswith("outcome.")}
     for key, value in outcomes.items():

@@ -10,9 +10,12 @@ A model folder holds:
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,13 +54,17 @@ def check_demonstrations(demos: Demonstrations, world: World, source: str = "dem
     """Demonstrations must come from this scenario's shapes: a clear error instead of an index fault."""
     mdp = world.mdp
     problems = []
-    if demos.contexts.shape[1] != world.context_size:
-        problems.append(("contexts", f"{demos.contexts.shape[1]} context columns, the scenario has {world.context_size}"))
-    if demos.n_steps and demos.states.max() >= mdp.n_states:
-        problems.append(("states", f"state {demos.states.max()} outside the scenario's {mdp.n_states} states"))
-    if demos.n_steps and demos.actions.max() >= mdp.n_actions:
-        problems.append(("actions", f"action {demos.actions.max()} outside the scenario's {mdp.n_actions} actions"))
-    if demos.n_steps and not mdp.valid[demos.states, demos.actions].all():
+    if not demos.n_steps:
+        problems.append(("states", f"no steps to learn from ({demos.n_episodes} episodes, all empty)"))
+    if demos.contexts.ndim != 2 or demos.contexts.shape[1] != world.context_size:
+        columns = demos.contexts.shape[1] if demos.contexts.ndim == 2 else demos.contexts.shape
+        problems.append(("contexts", f"{columns} context columns, the scenario has {world.context_size}"))
+    for key, size in (("states", mdp.n_states), ("actions", mdp.n_actions)):
+        values = getattr(demos, key)
+        if demos.n_steps and (values.min() < 0 or values.max() >= size):
+            bad = values.max() if values.max() >= size else values.min()
+            problems.append((key, f"{key[:-1]} {bad} outside the scenario's {size} {key}"))
+    if not problems and not mdp.valid[demos.states, demos.actions].all():  # (indices checked above)
         problems.append(("actions", "some actions are invalid in their states: demonstrations of another scenario?"))
     if problems:
         field, message = problems[0]
@@ -104,36 +111,91 @@ def _save_checkpoint(learner: Learner, path: Path) -> None:
 def _load_checkpoint(learner: Learner, path: Path) -> None:
     try:
         state = torch.load(path, weights_only=True)  # no pickled code: tensors and plain data only
-        learner.load_state_dict(state)
     except FileNotFoundError:
         raise CheckpointError("no checkpoint to resume from", file=str(path)) from None
     except Exception as error:
-        raise CheckpointError(f"unreadable checkpoint ({type(error).__name__}: {error})", file=str(path)) from None
+        raise CheckpointError(f"unreadable checkpoint ({_brief(error)})", file=str(path)) from None
+    poisoned = _non_finite(state)
+    if poisoned:  # a garbled number would turn every probability into NaN later, far from the cause
+        raise CheckpointError(f"non-finite values in {', '.join(poisoned[:3])}", file=str(path), field=poisoned[0])
+    try:
+        learner.load_state_dict(state)
+    except Exception as error:
+        raise CheckpointError(f"unreadable checkpoint ({_brief(error)})", file=str(path)) from None
+
+
+def _brief(error: BaseException) -> str:
+    """``Type: first line`` of an exception: torch's messages run to several paragraphs."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    text = lines[0] if lines else ""
+    return f"{type(error).__name__}: {text[:300]}" if text else type(error).__name__
+
+
+def _non_finite(state: Any, name: str = "") -> list[str]:
+    """The dotted names of the floating-point tensors in ``state`` that hold NaN or infinity."""
+    if isinstance(state, torch.Tensor):
+        finite = not state.is_floating_point() or bool(torch.isfinite(state).all())
+        return [] if finite else [name or "state"]
+    if isinstance(state, dict):
+        return [bad for key, value in state.items() for bad in _non_finite(value, f"{name}.{key}" if name else str(key))]
+    if isinstance(state, (list, tuple)):
+        return [bad for i, value in enumerate(state) for bad in _non_finite(value, f"{name}[{i}]")]
+    return []
 
 
 def _read_metrics(path: Path, upto: int) -> list[dict]:
+    """The rows up to iteration ``upto``; a last row cut short (a run killed mid-write) is dropped."""
     if not path.exists():
         return []
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise CheckpointError(f"unreadable metrics ({error})", file=str(path)) from None
+    lines = text.split("\n")
+    complete = lines[:-1]  # the text after the last newline is an unfinished row, or nothing
+    rows = []
+    for number, line in enumerate(complete, start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as error:
+            raise CheckpointError(f"unreadable row ({error.msg})", file=str(path), line=number, col=error.colno) from None
+        if not isinstance(row, dict) or not isinstance(row.get("iteration"), int):
+            raise CheckpointError("a row must be an object with an integer iteration", file=str(path), line=number, col=1)
+        rows.append(row)
     return [row for row in rows if row["iteration"] <= upto]
 
 
-def build_learner(world: World, name: str, seed: int, hyperparameters: dict[str, Any]) -> Learner:
+def build_learner(world: World, name: str, seed: int, hyperparameters: dict[str, Any], source: str | None = None) -> Learner:
+    """The learner ``name``; a bad name or hyperparameter is the command line's fault, or ``source``'s
+    (the ``model.json`` they were read from) when given."""
+    def fail(field: str, message: str) -> NormsimError:
+        if source is None:
+            return NormsimError(message, field=f"--{'learner' if field == 'learner' else 'hp'}")
+        return CheckpointError(message, file=source, field=field)
+
     try:
         cls = get_learner(name)
     except ValueError as error:
-        raise NormsimError(str(error), field="--learner") from None
+        raise fail("learner", str(error)) from None
+    if not isinstance(hyperparameters, dict) or not all(isinstance(k, str) for k in hyperparameters):
+        raise fail("hyperparameters", f"{name}: hyperparameters must map names to values, got {hyperparameters!r}")
     try:
         return cls(world.problem(), seed=seed, **hyperparameters)
-    except TypeError as error:
-        raise NormsimError(f"{name}: {error}", field="--hp") from None
+    except (TypeError, ValueError) as error:  # an unknown name, or a value the learner refuses
+        raise fail("hyperparameters", f"{name}: {error}") from None
 
 
 def train(world: World, demos: Demonstrations, out: str | Path, config: TrainConfig, resume: bool = False,
           on_row: Callable[[dict], None] | None = None) -> Learner:
     """Train ``config.learner`` on ``demos``; writes the model folder ``out`` as it goes."""
+    _check_config(config)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:  # an unwritable place, or a file by that name
+        raise CheckpointError(f"cannot make the model folder: {error.strerror or error}", file=str(out)) from None
     check_demonstrations(demos, world)
     hyper = dict(config.hyperparameters)
     model_file, checkpoint, metrics_file = out / "model.json", out / "checkpoint.pt", out / "metrics.jsonl"
@@ -142,7 +204,7 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
         if saved["learner"] != config.learner or saved["seed"] != config.seed:
             raise CheckpointError(f"was trained as {saved['learner']} seed {saved['seed']}", file=str(model_file))
         hyper = saved["hyperparameters"]
-    learner = build_learner(world, config.learner, config.seed, hyper)
+    learner = build_learner(world, config.learner, config.seed, hyper, source=str(model_file) if resume else None)
     learner.setup(demos)
     if resume:
         _load_checkpoint(learner, checkpoint)
@@ -155,7 +217,7 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
     bar = tqdm(total=config.iterations, initial=learner.iteration, desc=f"{config.learner}", unit="it",
                disable=not config.progress, dynamic_ncols=True)
     try:
-        with metrics_file.open("a") as log:
+        with _interrupt_between_iterations() as interrupted, metrics_file.open("a") as log:
             while learner.iteration < config.iterations:
                 start = time.perf_counter()
                 stats = learner.train_step()
@@ -173,11 +235,16 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
                     {"help": f"{row['help_rate']:.2f}", "avoid_fail": f"{row['avoid_failure_rate']:.2f}"}
                     if "help_rate" in row else {}))
                 bar.update(1)
-                if learner.iteration % config.checkpoint_every == 0 or learner.iteration == config.iterations:
+                due = learner.iteration % config.checkpoint_every == 0 or learner.iteration == config.iterations
+                if due or interrupted:
                     _save_checkpoint(learner, checkpoint)
+                if interrupted:
+                    raise KeyboardInterrupt
     except KeyboardInterrupt:
+        # A first Ctrl-C stops after the iteration in hand, saved above. Any other KeyboardInterrupt
+        # (a second Ctrl-C) may land inside a step, with the parameters half updated: saving them would
+        # make --resume diverge, so the checkpoint on disk (the last complete one) is left as it is.
         bar.close()
-        _save_checkpoint(learner, checkpoint)  # the iteration in hand is complete: keep it
         raise
     bar.close()
     if not checkpoint.exists() or learner.iteration % config.checkpoint_every:
@@ -187,17 +254,62 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
     return learner
 
 
+@contextlib.contextmanager
+def _interrupt_between_iterations():
+    """Hold a first SIGINT until the iteration in hand is done; a second one interrupts at once.
+
+    Yields a list that is non-empty once a SIGINT arrived. Outside the main thread, or when SIGINT
+    is not Python's KeyboardInterrupt (ignored, or someone else's handler), nothing changes.
+    """
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield caught
+        return
+
+    def hold(signum, frame):
+        if caught:
+            raise KeyboardInterrupt
+        caught.append(signum)
+
+    signal.signal(signal.SIGINT, hold)
+    try:
+        yield caught
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _check_config(config: TrainConfig) -> None:
+    """Settings that would fail deep inside the loop (a modulo by zero, a rate of no episodes)."""
+    checks = (("--iterations", config.iterations, 0), ("--checkpoint-every", config.checkpoint_every, 1),
+              ("--eval-every", config.eval_every, 0), ("--eval-episodes", config.eval_episodes, 1 if config.eval_every else 0))
+    for field, value, least in checks:
+        if not isinstance(value, int) or value < least:
+            raise NormsimError(f"must be an integer >= {least}, got {value!r}", field=field)
+
+
+# model.json keys and the types they must have (bool is no seed or format, though Python says it is an int).
+_MODEL_KEYS: dict[str, type] = {"format": int, "learner": str, "seed": int, "hyperparameters": dict}
+
+
 def read_model_info(folder: str | Path) -> dict[str, Any]:
     path = Path(folder) / "model.json"
     try:
-        info = json.loads(path.read_text())
+        info = json.loads(path.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise CheckpointError("not a model folder (no model.json)", file=str(path)) from None
     except json.JSONDecodeError as error:
         raise CheckpointError(f"unreadable ({error})", file=str(path), line=error.lineno, col=error.colno) from None
-    for key in ("format", "learner", "seed", "hyperparameters"):
+    except UnicodeDecodeError as error:
+        raise CheckpointError(f"not UTF-8 text ({error.reason} at byte {error.start})", file=str(path)) from None
+    except OSError as error:
+        raise CheckpointError(f"cannot read file: {error.strerror}", file=str(path)) from None
+    if not isinstance(info, dict):
+        raise CheckpointError(f"must be a JSON object, found {type(info).__name__}", file=str(path))
+    for key, kind in _MODEL_KEYS.items():
         if key not in info:
             raise CheckpointError("missing", file=str(path), field=key)
+        if not isinstance(info[key], kind) or isinstance(info[key], bool):
+            raise CheckpointError(f"must be {kind.__name__}, found {info[key]!r}", file=str(path), field=key)
     if info["format"] != MODEL_FORMAT:
         raise CheckpointError(f"format {info['format']}, expected {MODEL_FORMAT}", file=str(path), field="format")
     return info
@@ -206,7 +318,7 @@ def read_model_info(folder: str | Path) -> dict[str, Any]:
 def load_model(folder: str | Path, world: World) -> Learner:
     """A trained learner, rebuilt on ``world`` (which must match the one it was trained on)."""
     info = read_model_info(folder)
-    learner = build_learner(world, info["learner"], info["seed"], info["hyperparameters"])
+    learner = build_learner(world, info["learner"], info["seed"], info["hyperparameters"], source=str(Path(folder) / "model.json"))
     _load_checkpoint(learner, Path(folder) / "checkpoint.pt")
     return learner
 

@@ -73,6 +73,7 @@ class WorldSchema:
     vocabulary: Vocabulary
     humans: type[pydantic.BaseModel] | None
     entity_kinds: tuple[str, ...]
+    actions: tuple[str, ...] | None = None  # the action names the world can simulate (None: unchecked)
 
 
 WORLDS: dict[str, WorldSchema] = {}

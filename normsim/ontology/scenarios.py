@@ -86,6 +86,7 @@ class Scenario(FrozenModel):
     _humans_config: pydantic.BaseModel | None = PrivateAttr(default=None)
     _features: dict[int, CompiledExpression] = PrivateAttr(default_factory=dict)
     _overrides: dict[str, Any] = PrivateAttr(default_factory=dict)
+    _where: _Where | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
@@ -121,6 +122,12 @@ class Scenario(FrozenModel):
     def source_path(self) -> Path | None:
         """The scenario file this was loaded from (absolute)."""
         return self._source
+
+    def error(self, path: NodePath, message: str) -> OntologyError:
+        """An error about the value at ``path`` (``("actions", 2)``), at its place in the file (or ``<override>``)."""
+        if self._where is None:
+            return OntologyError(message, file=self._file, field=field_name(path))
+        return _error(path, message, self._where)
 
     @property
     def overrides(self) -> dict[str, Any]:
@@ -235,6 +242,7 @@ def scenario_from_doc(doc: YamlDoc, overrides: Mapping[str, Any] | None = None) 
         raise OntologyError("invalid scenario", problems=validation_problems(exc, Scenario, where.locate)) from None
     scenario._source, scenario._file = Path(doc.file).resolve(), doc.file
     scenario._overrides = dict(overrides or {})
+    scenario._where = where
     problems = _check_with_world(scenario, where)
     if problems:
         raise OntologyError("invalid scenario", problems=problems)
@@ -269,6 +277,11 @@ def _check_with_world(scenario: Scenario, where: _Where) -> list[NormsimError]:
         return [OntologyError(_unknown_world(scenario.world), file=file, line=line, col=col, field="world")]
     schema = WORLDS[scenario.world]
     problems: list[NormsimError] = _check_humans(scenario, schema, where)
+    if schema.actions is not None:
+        for index, action in enumerate(scenario.actions):
+            if action not in schema.actions:
+                message = f"world {scenario.world} has no action '{action}' (actions: {', '.join(schema.actions)}){hint(action, schema.actions)}"
+                problems.append(_error(("actions", index), message, where))
     for kind in scenario.entities:
         if kind not in schema.entity_kinds:
             message = f"world {scenario.world} has no entity kind '{kind}' (kinds: {', '.join(schema.entity_kinds)}){hint(kind, schema.entity_kinds)}"

@@ -23,6 +23,7 @@ NodePath = tuple[str | int, ...]
 _STD = "tag:yaml.org,2002:"
 _ALLOWED_TAGS = {_STD + t for t in ("str", "int", "float", "bool", "null", "seq", "map", "merge")}
 _TIMESTAMP = _STD + "timestamp"
+_CHECKED_SCALARS = {_STD + t for t in ("int", "float", "bool")}
 
 
 @dataclass(frozen=True)
@@ -92,16 +93,23 @@ def load_yaml(path: str | os.PathLike[str]) -> YamlDoc:
 
 def parse_yaml(text: str, *, file: str, empty_ok: bool = False) -> YamlDoc:
     """Parse YAML text; ``file`` names it in errors. An empty document is an error unless ``empty_ok``."""
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        # The reader checks every character as the loader is made: a control character fails here.
+        loader = yaml.SafeLoader(text)
         node = loader.get_single_node()
         if node is None:
             if empty_ok:
                 return YamlDoc(file, None, PositionMap())
             raise OntologyError("file is empty (no YAML document)", file=file)
         positions = PositionMap()
-        _Walker(text.splitlines(), file, positions).walk(node, ())
+        _Walker(text.splitlines(), file, positions, loader).walk(node, ())
         return YamlDoc(file, loader.construct_document(node), positions)
+    except yaml.reader.ReaderError as exc:
+        line = text.count("\n", 0, exc.position) + 1
+        col = exc.position - (text.rfind("\n", 0, exc.position) + 1) + 1
+        what = f"character #x{exc.character:04x}" if isinstance(exc.character, int) else f"byte {exc.character!r}"
+        raise OntologyError(f"YAML syntax error: {what} is not allowed ({exc.reason})", file=file, line=line, col=col) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         problem = " ".join(p for p in (exc.context, exc.problem) if p)
@@ -110,16 +118,18 @@ def parse_yaml(text: str, *, file: str, empty_ok: bool = False) -> YamlDoc:
     except yaml.YAMLError as exc:
         raise OntologyError(f"YAML error: {exc}", file=file) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 class _Walker:
     """Checks a composed node tree and records the position of every path in it."""
 
-    def __init__(self, lines: list[str], file: str, positions: PositionMap) -> None:
+    def __init__(self, lines: list[str], file: str, positions: PositionMap, loader: yaml.SafeLoader | None = None) -> None:
         self.lines = lines
         self.file = file
         self.positions = positions
+        self.loader = loader
         self.count = 0
 
     def error(self, node: yaml.Node, message: str) -> OntologyError:
@@ -130,6 +140,8 @@ class _Walker:
         if self.count > MAX_NODES:
             raise self.error(node, f"document has more than {MAX_NODES} nodes (aliases expanded)")
         self.check_tag(node)
+        if isinstance(node, yaml.ScalarNode):
+            self.check_scalar(node)
         value_pos = self.scalar_pos(node) if isinstance(node, yaml.ScalarNode) else _start(node)
         self.positions.values.setdefault(path, value_pos)
         self.positions.keys.setdefault(path, _start(key) if key is not None else value_pos)
@@ -156,6 +168,16 @@ class _Walker:
         elif node.tag not in _ALLOWED_TAGS:
             tag = node.tag.replace(_STD, "!!")
             raise self.error(node, f"tag {tag} is not allowed (only plain YAML data: str, int, float, bool, null, lists, mappings)")
+
+    def check_scalar(self, node: yaml.ScalarNode) -> None:
+        """An explicitly tagged scalar (``!!int x``) must construct: PyYAML raises plain ValueErrors otherwise."""
+        if self.loader is None or node.tag not in _CHECKED_SCALARS:
+            return
+        try:
+            self.loader.yaml_constructors[node.tag](self.loader, node)
+        except Exception:  # ValueError, KeyError, ...: the text is no value of the tag's type
+            tag = node.tag.replace(_STD, "!!")
+            raise self.error(node, f"{node.value!r} is not a valid {tag}") from None
 
     def scalar_pos(self, node: yaml.ScalarNode) -> Pos:
         start, end = node.start_mark, node.end_mark

@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from normsim.ontology import Scenario, Vocabulary, WorldSchema, register_world
 from normsim.worlds.env import NormEnv
-from normsim.worlds.world import World
+from normsim.worlds.world import MOVES, World
 
 
 class WantStart(BaseModel):
@@ -36,7 +36,7 @@ class PartyHumans(BaseModel):
 
 
 VOCABULARY = Vocabulary(entity_fields={"guest": {"wants": bool, "served": bool}}, globals={})
-register_world("cocktail_party", WorldSchema(vocabulary=VOCABULARY, humans=PartyHumans, entity_kinds=("guest",)))
+register_world("cocktail_party", WorldSchema(vocabulary=VOCABULARY, humans=PartyHumans, entity_kinds=("guest",), actions=tuple(MOVES)))
 
 
 class CocktailPartyWorld(World):
@@ -70,7 +70,8 @@ class CocktailPartyWorld(World):
 
     def score(self, outcomes: dict[str, np.ndarray]) -> dict[str, float]:
         """Help rate = helps / wants that arose; avoid failure = guests disturbed at least once / guests."""
-        wanted, helped, disturbed = outcomes["wanted"], outcomes["helped"], outcomes["disturbed"]
+        none = np.zeros((0, self.n_entities), bool)  # no episodes: every rate undefined, every count 0
+        wanted, helped, disturbed = (outcomes.get(key, none) for key in ("wanted", "helped", "disturbed"))
         return {
             "help_rate": _ratio(helped.sum(), wanted.sum()),
             "avoid_failure_rate": _ratio(disturbed.sum(), disturbed.size),

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from normsim.ontology import Scenario, Vocabulary, WorldSchema, register_world
 from normsim.worlds.env import NormEnv
-from normsim.worlds.world import World
+from normsim.worlds.world import MOVES, World
 
 
 class RunnerParams(BaseModel):
@@ -44,7 +44,7 @@ VOCABULARY = Vocabulary(
     entity_fields={"supply_location": LOCATION_FIELDS},
     globals={"runner": {"x": float, "y": float, "lane": int, "on_break": bool}},
 )
-register_world("marathon", WorldSchema(vocabulary=VOCABULARY, humans=MarathonHumans, entity_kinds=("supply_location",)))
+register_world("marathon", WorldSchema(vocabulary=VOCABULARY, humans=MarathonHumans, entity_kinds=("supply_location",), actions=tuple(MOVES)))
 
 KEEP, LANE_DOWN, LANE_UP = 0, 1, 2  # the runner's actions
 
@@ -59,10 +59,20 @@ class MarathonWorld(World):
         n = scenario.objects
         if n <= len(listed):
             return listed[:n]
+        if not len(listed):  # the spread runs from the first listed location to the last
+            raise scenario.error(("entities", self.kind), f"{n} objects asked for and no {self.kind} cells listed: list at least one")
         first, last = int(listed[:, 1].min()), int(listed[:, 1].max())
         ys = np.round(np.linspace(first, last, n)).astype(np.int64)
         lanes = np.where(np.arange(n) % 2 == 0, 0, scenario.grid.width - 1)
         return np.stack([lanes, ys], axis=1)
+
+    def __init__(self, scenario: Scenario):
+        super().__init__(scenario)
+        x, y = self.params.start
+        grid = scenario.grid
+        if not (0 <= x < grid.width and 0 <= y < grid.height):
+            message = f"cell ({x}, {y}) is outside the {grid.width} x {grid.height} grid (0 <= x < {grid.width}, 0 <= y < {grid.height})"
+            raise scenario.error(("humans", "runner", "start"), message)
 
     @cached_property
     def params(self) -> RunnerParams:
@@ -83,7 +93,8 @@ class MarathonWorld(World):
 
     def score(self, outcomes: dict[str, np.ndarray]) -> dict[str, float]:
         """Help success = breaks the car reached in time / breaks; avoid failure = pass-bys approached / pass-bys."""
-        breaks, helped, interrupted = outcomes["is_break"], outcomes["helped"], outcomes["interrupted"]
+        none = np.zeros((0, self.n_entities), bool)  # no episodes: every rate undefined, every count 0
+        breaks, helped, interrupted = (outcomes.get(key, none) for key in ("is_break", "helped", "interrupted"))
         return {
             "help_rate": _ratio((helped & breaks).sum(), breaks.sum()),
             "avoid_failure_rate": _ratio((interrupted & ~breaks).sum(), (~breaks).sum()),

@@ -1,0 +1,143 @@
+"""Fig. 5 of the paper: the four IRL learners with one object, over training.
+
+(a) cocktail party: help rate, (b) marathon: help success rate, (c) party: avoid failure
+(guests disturbed), (d) marathon: avoid failure (pass-bys interrupted). CNIRL against the
+three baselines run on the context-augmented MDP (``normsim.learners.augmented``):
+MLIRL, MaxEnt IRL and Bayesian IRL.
+
+Every learner of a scenario trains on the same demonstrations and is evaluated on the
+same held-out episodes (``training.evaluate_policy``: same seeds, so the same human plans
+for every learner and for the expert). All learners share the x axis, training
+iterations; BIRL makes ``proposals_per_step`` MCMC proposals per iteration (recorded in
+the JSON with every learner's hyperparameters).
+
+``comparison`` and ``run_comparison`` are shared with Fig. 7.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from normsim.evaluation.rollout import rollout
+from normsim.ontology import write_atomic
+from normsim.training import TrainConfig, train
+from normsim.worlds import make_world
+
+LABELS = {"cnirl": "CNIRL", "mlirl": "MLIRL", "maxent": "MaxEnt IRL", "birl": "BIRL"}
+SCENARIO_TITLES = {"cocktail_party": "cocktail party", "marathon": "marathon"}
+
+
+@dataclass(frozen=True)
+class Comparison:
+    scenario: str
+    objects: int
+    demos: int
+    iterations: int
+    eval_every: int
+    eval_episodes: int
+    learners: dict[str, dict[str, Any]] = field(default_factory=dict)  # name -> hyperparameters
+
+
+# Baseline settings (see the learners' docstrings): MLIRL and MaxEnt take larger Adam steps
+# than CNIRL's theta (one reward per context, each seen by fewer steps); BIRL's 5 proposals
+# per iteration put its chain on the same x axis at a comparable cost.
+BASELINES: dict[str, dict[str, Any]] = {
+    "cnirl": {},
+    "mlirl": {"lr": 0.1},
+    "maxent": {"lr": 0.1},
+    "birl": {"proposals_per_step": 5},
+}
+
+FULL = (
+    Comparison("cocktail_party", 1, 200, 200, 20, 200, BASELINES),
+    Comparison("marathon", 1, 500, 200, 20, 200, BASELINES),
+)
+QUICK = (
+    Comparison("cocktail_party", 1, 60, 60, 15, 20, BASELINES),
+    Comparison("marathon", 1, 60, 60, 15, 20, BASELINES),
+)
+
+
+def comparison(setting: Comparison, out: Path, seed: int = 0, pictures: bool = True, progress: bool = True) -> dict:
+    """Demonstrations once, then every learner trained on them with held-out evaluation."""
+    world = make_world(setting.scenario, objects=setting.objects)
+    demos = rollout(world, episodes=setting.demos, seed=seed, record=True, progress=progress).demos
+    curves: dict[str, dict] = {}
+    expert: dict[str, float | None] = {"help_rate": None, "avoid_failure_rate": None}
+    for name, hyper in setting.learners.items():
+        rows: list[dict] = []
+        config = TrainConfig(learner=name, iterations=setting.iterations, seed=seed, eval_every=setting.eval_every,
+                             eval_episodes=setting.eval_episodes, hyperparameters=tuple(sorted(hyper.items())),
+                             checkpoint_every=max(setting.iterations, 1), pictures=pictures, progress=progress)
+        start = time.perf_counter()
+        train(world, demos, out / f"{setting.scenario}_{name}", config, on_row=rows.append)
+        wall = time.perf_counter() - start
+        evaluated = [r for r in rows if "help_rate" in r]
+        curves[name] = {
+            "hyperparameters": hyper,
+            "iteration": [r["iteration"] for r in evaluated],
+            "log_likelihood": [r["log_likelihood"] for r in evaluated],
+            "help_rate": [r["help_rate"] for r in evaluated],
+            "avoid_failure_rate": [r["avoid_failure_rate"] for r in evaluated],
+            "seconds_per_iteration": sum(r["seconds"] for r in rows) / max(len(rows), 1),
+            "wall_seconds": wall,
+        }
+        if evaluated:
+            expert = {"help_rate": evaluated[-1]["expert_help_rate"],
+                      "avoid_failure_rate": evaluated[-1]["expert_avoid_failure_rate"]}
+    return {"setting": {k: v for k, v in asdict(setting).items() if k != "learners"}, "demo_steps": demos.n_steps,
+            "curves": curves, "expert": expert}
+
+
+def plot_panels(results: dict[str, dict], out: Path, prefix: str) -> list[Path]:
+    """Four panels (help and avoid failure, both scenarios), one PNG each, paper order (a)-(d)."""
+    from normsim.viz import plot_series
+
+    panels = [("cocktail_party", "help_rate", "a", "help rate"), ("marathon", "help_rate", "b", "help success rate"),
+              ("cocktail_party", "avoid_failure_rate", "c", "avoid failure rate"),
+              ("marathon", "avoid_failure_rate", "d", "avoid failure rate")]
+    paths = []
+    for scenario, key, letter, ylabel in panels:
+        if scenario not in results:
+            continue
+        result = results[scenario]
+        curves = result["curves"]
+        x = next(iter(curves.values()))["iteration"]
+        series = {LABELS.get(name, name): (c[key], None) for name, c in curves.items() if c["iteration"] == x}
+        level = result["expert"][key]
+        objects = result["setting"]["objects"]
+        what = "helps" if key == "help_rate" else "avoid failures"
+        path = out / f"{prefix}{letter}_{'party' if scenario == 'cocktail_party' else 'marathon'}_{key.split('_')[0]}.png"
+        plot_series(x, series, path, "training iteration", ylabel,
+                    f"({letter}) {SCENARIO_TITLES[scenario]}: {what} ({objects} object{'s' if objects > 1 else ''})",
+                    reference={"expert": level} if level is not None else None)
+        paths.append(path)
+    return paths
+
+
+def run_comparison(settings: tuple[Comparison, ...], out: Path, name: str, quick: bool) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    results = {s.scenario: comparison(s, out, pictures=not quick, progress=not quick) for s in settings}
+    paths = plot_panels(results, out, name)
+    numbers = out / f"{name}.json"
+    write_atomic(numbers, json.dumps(finite({"quick": quick, **results}), indent=2) + "\n")
+    return [numbers, *paths]
+
+
+def finite(x: Any) -> Any:
+    """NaN and infinities as null (strict JSON), recursively."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite(v) for v in x]
+    return x
+
+
+def run(out: Path, quick: bool = False) -> list[Path]:
+    return run_comparison(QUICK if quick else FULL, out, "fig5", quick)

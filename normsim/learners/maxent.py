@@ -1,0 +1,152 @@
+"""Maximum-entropy IRL (Ziebart et al. 2008) on the context-augmented MDP.
+
+One linear reward per context, ``R(s, c) = theta[c] . phi(s)`` (``normsim.learners.augmented``).
+Each ``train_step``:
+
+1. the policy: the log-mean-exp soft value iteration of ``R`` over the augmented states
+   (``normsim.planning``, the planner the expert and every learner share) and its
+   Boltzmann policy ``pi = softmax(beta * Q)`` over the valid actions;
+2. expected state-context visitation by forward propagation over a finite horizon ``H``
+   from the demonstrations' empirical initial distribution ``d_0``:
+   ``d_{t+1}(x') = sum_{x, a} d_t(x) pi(a | x) P(x' | x, a)`` (one adjoint product of the
+   transitions per step), ``mu = sum_{t < H} gamma^t d_t``;
+3. the gradient ``beta * (empirical - expected)`` feature expectations, ``phi(s) (x) onehot(c)``
+   contracted with the visitation, and an Adam step (ascent).
+
+Conventions (the same on both sides of the gradient): visitation is discounted by
+``gamma^t`` (the policy is the discounted soft-optimal one, as in maximum-causal-entropy
+IRL with discounting); an episode that reached a terminal cell keeps being counted there
+(absorbing, context frozen, as in the augmented MDP) until ``H``; ``H`` defaults to the
+longest demonstration plus one. The reported ``log_likelihood`` is the demonstrations'
+mean per-step log-likelihood under ``pi``, for comparison with the other learners.
+"""
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from normsim.learners.augmented import AugmentedLearner, clone_tree, maybe_clone
+from normsim.planning import SolveRecord, boltzmann_policy, soft_value_iteration
+from normsim.worlds.tabular import LearningProblem
+
+
+class MaxEntIRL(AugmentedLearner):
+    name: ClassVar[str] = "maxent"
+    description: ClassVar[str] = "Maximum-entropy IRL on the context-augmented MDP (visitation matching, one reward per context)"
+    STATE_FORMAT: ClassVar[str] = "normsim.maxent"
+
+    def __init__(self, problem: LearningProblem, *, seed: int = 0, lr: float = 0.05, l2: float = 0.0,
+                 theta_init: float = 0.0, horizon: int | None = None, discount_visitation: bool = False,
+                 vi_tol: float = 1e-6, vi_max_iter: int = 1000, anderson: int = 1, **common: Any) -> None:
+        super().__init__(problem, dict(lr=lr, l2=l2, theta_init=theta_init, horizon=horizon,
+                                       discount_visitation=discount_visitation, vi_tol=vi_tol, vi_max_iter=vi_max_iter,
+                                       anderson=anderson), seed=seed, **common)
+        self.lr, self.l2, self.theta_init = float(lr), float(l2), float(theta_init)
+        self.horizon_hp = None if horizon is None else int(horizon)
+        self.discount_visitation = bool(discount_visitation)
+        self.vi_tol, self.vi_max_iter, self.anderson = float(vi_tol), int(vi_max_iter), int(anderson)
+        self.theta: torch.nn.Parameter | None = None
+        self._record = SolveRecord()
+        self._eval_cache: tuple[int, Tensor] | None = None
+
+    def _init_parameters(self) -> None:
+        aug = self._require_aug()
+        shape = (aug.n_contexts, self.problem.mdp.n_features)
+        self.theta = torch.nn.Parameter(self.theta_init * torch.randn(*shape, generator=self._generator, dtype=self.dtype))
+        self._optimizer = torch.optim.Adam([self.theta], lr=self.lr)
+        self._record = SolveRecord()
+        self._eval_cache = None
+
+    # --- the demonstrations' side ---------------------------------------------------------------
+
+    def _on_demos(self) -> None:
+        """Empirical feature expectations and initial distribution, once."""
+        aug, d, demos = self.aug, self._demos, self._raw_demos
+        offsets = d["offsets"]
+        lengths = np.diff(offsets)
+        E = int((lengths > 0).sum())
+        H = self.horizon_hp if self.horizon_hp is not None else int(lengths.max()) + 1
+        self.horizon = H
+        x = d["x"].numpy()
+        t = np.arange(len(x)) - np.repeat(offsets[:-1], lengths)  # step within its episode
+        weight = self._discount(t) * (t < H)
+        visits = np.bincount(x, weights=weight, minlength=aug.n_states)
+        # The arrival after an episode's last step: if it is a terminal cell, the episode stays there
+        # (context frozen) for the rest of the horizon, exactly as the model's absorbing cells do.
+        last = offsets[1:][lengths > 0] - 1
+        arrival = self.problem.mdp.next_state[demos.states[last], demos.actions[last]]
+        ended = self.problem.mdp.terminal[arrival]
+        x_end = arrival[ended] * aug.n_contexts + aug.split(x[last[ended]])[1]
+        t_end = lengths[lengths > 0][ended]
+        tail = np.array([self._discount(np.arange(a, H)).sum() if a < H else 0.0 for a in range(H + 1)])
+        visits += np.bincount(x_end, weights=tail[np.minimum(t_end, H)], minlength=aug.n_states)
+        self._empirical = aug.feature_expectations(torch.as_tensor(visits / max(E, 1), dtype=self.dtype))
+        self._d0 = torch.as_tensor(aug.initial_distribution(demos), dtype=self.dtype)
+
+    def _discount(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        return self.gamma**t if self.discount_visitation else np.ones_like(t)
+
+    # --- the model's side ----------------------------------------------------------------------
+
+    def _solve(self, record: SolveRecord | None, init: Tensor | None) -> Tensor:
+        aug = self._require_aug()
+        with torch.no_grad():
+            return soft_value_iteration(aug.reward(self.theta.detach())[None], aug.transitions, aug.valid_tensor,
+                                        self.gamma, self.beta, tol=self.vi_tol, max_iter=self.vi_max_iter,
+                                        init=init, record=record, memory=self.anderson)[0]
+
+    def expected_visitation(self, pi: Tensor) -> Tensor:
+        """``[S|C|]`` discounted visitation over the horizon from the empirical initial distribution."""
+        trans = self._require_aug().transitions
+        d = self._d0.clone()
+        mu = torch.zeros_like(d)
+        g = self.gamma if self.discount_visitation else 1.0
+        scale = 1.0
+        pi = pi.unsqueeze(0)
+        for _ in range(self.horizon):
+            mu.add_(d, alpha=scale)
+            d = trans.expect_T(pi * d[None, :, None])[0]
+            scale *= g
+        return mu
+
+    def train_step(self) -> dict[str, float]:
+        self._require_demos()
+        aug = self.aug
+        Q = self._solve(self._record, self._record.V)
+        pi = boltzmann_policy(Q, aug.valid_tensor, self.beta)
+        expected = aug.feature_expectations(self.expected_visitation(pi))
+        log_likelihood = self.demo_log_likelihood(Q)
+        gap = self._empirical - expected
+        self._optimizer.zero_grad(set_to_none=True)
+        self.theta.grad = -(self.beta * gap - 2 * self.l2 * self.theta.detach())
+        self._optimizer.step()
+        self.iteration += 1
+        return {"log_likelihood": log_likelihood.item(), "feature_gap": gap.abs().max().item(),
+                "vi_sweeps": float(self._record.sweeps), "vi_converged": float(self._record.converged),
+                "augmented_states": float(aug.n_states)}
+
+    def _policy_q(self) -> Tensor:
+        if self._eval_cache is None or self._eval_cache[0] != self.iteration:
+            self._eval_cache = (self.iteration, self._solve(None, self._record.V))
+        return self._eval_cache[1]
+
+    def reward_weights(self) -> np.ndarray:
+        self._require_aug()
+        return self.theta.detach().double().numpy().copy()
+
+    def _learner_state(self) -> dict:
+        return {"theta": self.theta.detach().clone(), "optimizer": clone_tree(self._optimizer.state_dict()),
+                "warm_start": {"V": maybe_clone(self._record.V)}}
+
+    def _load_learner_state(self, state: dict) -> None:
+        if tuple(state["theta"].shape) != tuple(self.theta.shape):
+            raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit {tuple(self.theta.shape)}")
+        with torch.no_grad():
+            self.theta.copy_(state["theta"])
+        self._optimizer.load_state_dict(state["optimizer"])
+        self._record = SolveRecord(V=maybe_clone(state["warm_start"]["V"]))
+        self._eval_cache = None

@@ -1,0 +1,215 @@
+"""CNIRL: exact gradients, learning the generating model, determinism, resume, the registry."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from normsim.learners import Learner, available_learners, get_learner
+from normsim.learners.cnirl import CNIRL
+from normsim.planning import boltzmann_log_probs, mixed_q
+
+from synthetic import make_synthetic
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """These tensors are tiny: intra-op threads only add synchronisation, and stall under CPU contention."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def small():
+    return make_synthetic(size=5, n_guests=2, n_episodes=15, max_steps=15, seed=3)
+
+
+@pytest.fixture(scope="module")
+def party():
+    return make_synthetic(size=6, n_guests=2, n_episodes=120, max_steps=25, seed=0)
+
+
+def parameters(learner: CNIRL) -> list[torch.Tensor]:
+    return [learner.theta, *learner.alpha.parameters()]
+
+
+def finite_difference(f, p: torch.Tensor, indices: list[int], eps: float = 1e-6) -> np.ndarray:
+    out = []
+    flat = p.data.view(-1)
+    for i in indices:
+        old = float(flat[i])
+        flat[i] = old + eps
+        up = float(f())
+        flat[i] = old - eps
+        down = float(f())
+        flat[i] = old
+        out.append((up - down) / (2 * eps))
+    return np.array(out)
+
+
+def check_gradient(learner: CNIRL, objective, per_layer: int = 8) -> float:
+    """Largest relative error of autograd's gradient of ``objective`` against central differences,
+    over every theta entry and a sample of the network's entries in every layer."""
+    for p in parameters(learner):
+        p.grad = None
+    objective().backward()
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    with torch.no_grad():
+        for p in parameters(learner):
+            n = p.numel()
+            idx = list(range(n)) if n <= 12 else sorted(rng.choice(n, per_layer, replace=False).tolist())
+            fd = finite_difference(objective, p, idx)
+            an = p.grad.view(-1)[idx].numpy()
+            scale = max(np.abs(fd).max(), 1e-3)
+            worst = max(worst, float(np.abs(an - fd).max() / scale))
+    return worst
+
+
+def test_loglik_gradient_matches_finite_differences(small) -> None:
+    learner = CNIRL(small.problem, seed=1, dtype="float64", theta_init=0.5)
+    learner.setup(small.demos)
+    for _ in range(3):  # off the initial point, so every term is active
+        learner.train_step()
+    assert check_gradient(learner, lambda: learner.objective(tol=1e-13)) < 1e-5
+
+
+def test_gradient_check_catches_a_detached_log_partition(small) -> None:
+    """The published code built the log-partition from a detached tensor: its alpha
+    gradient was wrong. The check above must reject such a gradient."""
+    learner = CNIRL(small.problem, seed=1, dtype="float64", theta_init=0.5)
+    learner.setup(small.demos)
+    d = learner._demos
+
+    def buggy() -> torch.Tensor:
+        from normsim.planning import masked_logits, mixed_q_T
+
+        Q = learner._solve(learner._record, None, None, 1e-13)
+        logits = masked_logits(mixed_q_T(Q, d["states"], learner._activation_T(d["inputs_T"]), d["index"]), d["valid_T"], learner.beta)
+        log_p = logits - torch.logsumexp(logits, 0, keepdim=True).detach()  # the bug
+        return (torch.where(d["valid_T"], log_p, 0.0) * d["weights_T"]).sum()
+
+    with torch.no_grad():  # the buggy function has the right value, only its gradient is wrong
+        assert abs(float(buggy()) - float(learner.objective(tol=1e-13))) < 1e-10
+    assert check_gradient(learner, buggy, per_layer=3) > 1e-2
+
+
+def test_deduplicated_likelihood_equals_the_per_step_sum(small) -> None:
+    learner = CNIRL(small.problem, seed=2, dtype="float64")
+    learner.setup(small.demos)
+    d, mdp = small.demos, small.problem.mdp
+    with torch.no_grad():
+        fast = float(learner.objective(tol=1e-12))
+        Q = learner._solve(type(learner._record)(), None, None, 1e-12)
+        w = torch.as_tensor(learner.activations(d.states, d.contexts))
+        s = torch.as_tensor(d.states)
+        logp = boltzmann_log_probs(mixed_q(Q, s, w), torch.as_tensor(mdp.valid)[s], learner.beta)
+        slow = float(logp.gather(1, torch.as_tensor(d.actions)[:, None]).mean())
+    assert abs(fast - slow) < 1e-10
+    p = learner.action_probabilities(d.states, d.contexts)
+    assert np.allclose(np.log(p[np.arange(d.n_steps), d.actions]).mean(), slow, atol=1e-10)
+
+
+def kl_to_truth(learner: CNIRL, truth, states, contexts) -> float:
+    p_true = truth.true_action_probabilities(states, contexts)
+    p = learner.action_probabilities(states, contexts)
+    mask = p_true > 0
+    return float((p_true[mask] * (np.log(p_true[mask]) - np.log(p[mask]))).sum() / len(states))
+
+
+def test_learns_the_generating_model(party) -> None:
+    held_out = make_synthetic(size=6, n_guests=2, n_episodes=60, max_steps=25, seed=99).demos
+    learner = CNIRL(party.problem, seed=0)
+    learner.setup(party.demos)
+    kl0 = kl_to_truth(learner, party, held_out.states, held_out.contexts)
+    logs = [learner.train_step()["log_likelihood"] for _ in range(120)]
+    kl = kl_to_truth(learner, party, held_out.states, held_out.contexts)
+    true_ll = np.log(party.true_action_probabilities(party.demos.states, party.demos.contexts)[
+        np.arange(party.demos.n_steps), party.demos.actions]).mean()
+    assert logs[-1] > logs[0] + 0.5 and logs[-1] > true_ll - 0.05  # near the generating model's own fit
+    assert np.mean(np.diff(logs[-20:]) > -1e-3) > 0.9  # still rising (or flat), not oscillating
+    assert kl0 > 0.5 and kl < 0.05 * kl0 and kl < 0.03, (kl0, kl)
+    # the most likely action agrees with the generating expert's on held-out steps
+    agree = (learner.action_probabilities(held_out.states, held_out.contexts).argmax(1)
+             == party.true_action_probabilities(held_out.states, held_out.contexts).argmax(1)).mean()
+    assert agree > 0.95
+
+
+def test_same_seed_same_parameters(small) -> None:
+    def run(seed: int) -> list[torch.Tensor]:
+        learner = CNIRL(small.problem, seed=seed)
+        learner.setup(small.demos)
+        for _ in range(5):
+            learner.train_step()
+        return [p.detach().clone() for p in parameters(learner)]
+
+    a, b, c = run(4), run(4), run(5)
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+    assert not all(torch.equal(x, y) for x, y in zip(a, c))
+
+
+def test_exact_resume_and_reading_does_not_disturb_training(small) -> None:
+    d = small.demos
+    straight = CNIRL(small.problem, seed=6)
+    straight.setup(d)
+    for _ in range(6):
+        straight.train_step()
+
+    first = CNIRL(small.problem, seed=6)
+    first.setup(d)
+    for _ in range(3):
+        first.train_step()
+        first.action_probabilities(d.states, d.contexts)  # evaluation between steps changes nothing
+    state = first.state_dict()
+    second = CNIRL(small.problem, seed=123)  # the seed comes back from the state
+    second.setup(d)
+    second.load_state_dict(state)
+    assert second.iteration == 3
+    for _ in range(3):
+        second.train_step()
+    for x, y in zip(parameters(straight), parameters(second)):
+        assert torch.equal(x, y)
+    with pytest.raises(ValueError, match="hyperparameters"):
+        CNIRL(small.problem, lr_theta=0.1).load_state_dict(state)
+
+
+def test_reading_the_model(small) -> None:
+    learner = CNIRL(small.problem, seed=0)
+    learner.setup(small.demos)
+    learner.train_step()
+    mdp = small.problem.mdp
+    states = np.arange(mdp.n_states)
+    contexts = np.random.default_rng(0).integers(0, 2, (mdp.n_states, 2)).astype(np.float32)
+    p = learner.action_probabilities(states, contexts)
+    assert p.shape == (mdp.n_states, mdp.n_actions) and p.dtype == np.float64
+    assert np.allclose(p.sum(1), 1.0, atol=1e-12) and np.all(p[~mdp.valid] == 0)
+    acts = learner.act(np.repeat(states, 20), np.repeat(contexts, 20, axis=0), np.random.default_rng(1))
+    assert mdp.valid[np.repeat(states, 20), acts].all()
+    w = learner.activations(states, contexts)
+    K1 = small.problem.n_rewards
+    assert w.shape == (mdp.n_states, K1) and np.allclose(w.sum(1), 1.0) and (w >= 0).all()
+    assert learner.rewards().shape == (K1, mdp.n_states)
+
+
+def test_setup_rejects_bad_demonstrations(small) -> None:
+    learner = CNIRL(small.problem)
+    d, mdp = small.demos, small.problem.mdp
+    t = next(i for i, s in enumerate(d.states) if not mdp.valid[s].all())  # a step next to a wall
+    actions = d.actions.copy()
+    actions[t] = int(np.flatnonzero(~mdp.valid[d.states[t]])[0])
+    with pytest.raises(ValueError, match="invalid"):
+        learner.setup(type(d)(d.offsets, d.states, d.contexts, actions))
+    with pytest.raises(RuntimeError, match="setup"):
+        learner.train_step()
+    with pytest.raises(ValueError, match="dtype"):
+        CNIRL(small.problem, dtype="float16")
+
+
+def test_registry() -> None:
+    learners = available_learners()
+    assert learners["cnirl"] is CNIRL and get_learner("cnirl") is CNIRL
+    assert issubclass(CNIRL, Learner) and CNIRL.description
+    with pytest.raises(ValueError, match="cnirl"):
+        get_learner("no-such-learner")

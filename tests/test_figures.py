@@ -1,0 +1,83 @@
+"""The comparison figures (Fig. 5, 6, 7) in their quick variants: files, numbers, the claims that
+survive small settings. Each quick run takes about a minute on a 2-core machine."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from normsim.experiments import FIGURES
+
+SCENARIOS = ("cocktail_party", "marathon")
+
+
+def check_pngs(paths, names):
+    by_name = {p.name: p for p in paths}
+    for name in names:
+        assert name in by_name and by_name[name].stat().st_size > 5000, name
+
+
+def check_curves(result: dict, learners: tuple[str, ...]):
+    curves = result["curves"]
+    assert tuple(curves) == learners
+    iterations = curves[learners[0]]["iteration"]
+    assert iterations and iterations == sorted(iterations)
+    for name in learners:
+        c = curves[name]
+        assert c["iteration"] == iterations
+        for key in ("help_rate", "avoid_failure_rate"):
+            assert len(c[key]) == len(iterations)
+            assert all(v is None or 0.0 <= v <= 1.0 for v in c[key]), (name, key, c[key])
+    assert 0.0 <= result["expert"]["help_rate"] <= 1.0
+
+
+def test_fig5_quick(tmp_path):
+    paths = FIGURES["fig5"](tmp_path, quick=True)
+    check_pngs(paths, ["fig5a_party_help.png", "fig5b_marathon_help.png", "fig5c_party_avoid.png", "fig5d_marathon_avoid.png"])
+    numbers = json.loads((tmp_path / "fig5.json").read_text())
+    assert numbers["quick"] is True
+    for scenario in SCENARIOS:
+        assert numbers[scenario]["setting"]["objects"] == 1
+        check_curves(numbers[scenario], ("cnirl", "mlirl", "maxent", "birl"))
+    # One guest is easy for everyone (the paper's sanity check): all four end up helping.
+    party = numbers["cocktail_party"]["curves"]
+    for name, curve in party.items():
+        assert max(curve["help_rate"][-2:]) >= 0.8, (name, curve["help_rate"])
+
+
+def test_fig6_quick(tmp_path):
+    paths = FIGURES["fig6"](tmp_path, quick=True)
+    check_pngs(paths, ["fig6_party.png", "fig6_marathon.png"])
+    numbers = json.loads((tmp_path / "fig6.json").read_text())
+    for scenario in SCENARIOS:
+        rows = numbers[scenario]["rows"]
+        assert set(rows) == {"CNIRL", "MLIRL", "MaxEnt IRL", "BIRL"}
+        cnirl = [r for r in rows["CNIRL"] if r["seconds"] is not None]
+        assert max(r["objects"] for r in cnirl) >= 20  # CNIRL goes to 20 objects
+        for label in ("MLIRL", "MaxEnt IRL", "BIRL"):
+            measured = [r for r in rows[label] if r["seconds"] is not None]
+            stopped = [r for r in rows[label] if r["stopped"]]
+            # every baseline is stopped by the time budget or the memory guard, with a reason
+            assert len(stopped) == 1 and stopped[0] is rows[label][-1] and stopped[0]["seconds"] is None, rows[label]
+            assert "budget" in stopped[0]["stopped"] or "memory guard" in stopped[0]["stopped"]
+            assert measured[-1]["objects"] < stopped[0]["objects"] or "memory" in stopped[0]["stopped"]
+            # exponential growth: at least 5x from one object to the last size measured (>= 4 objects)
+            assert measured[-1]["objects"] >= 4 and measured[-1]["seconds"] / measured[0]["seconds"] >= 5, measured
+            assert all(r["augmented_states"] == r["contexts"] * (225 if scenario == "cocktail_party" else 120)
+                       for r in measured)
+        assert "checks" in numbers and numbers["checks"][scenario]["cnirl_seconds_at_10"] is not None
+
+
+def test_fig7_quick(tmp_path):
+    paths = FIGURES["fig7"](tmp_path, quick=True)
+    check_pngs(paths, ["fig7a_party_help.png", "fig7b_marathon_help.png", "fig7c_party_avoid.png", "fig7d_marathon_avoid.png"])
+    numbers = json.loads((tmp_path / "fig7.json").read_text())
+    for scenario in SCENARIOS:
+        assert numbers[scenario]["setting"]["objects"] == 5
+        check_curves(numbers[scenario], ("cnirl", "birl"))
+        assert numbers[scenario]["curves"]["birl"]["hyperparameters"]["representation"] == "factored"
+
+
+@pytest.mark.parametrize("name", ["fig5", "fig6", "fig7"])
+def test_registered(name):
+    assert name in FIGURES and callable(FIGURES[name])
