@@ -50,6 +50,31 @@ STATE_FORMAT = "normsim.cnirl"
 STATE_VERSION = 1
 
 
+def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
+    """Which features each reward function may use, and where its weights start.
+
+    Without structure the K + 1 functions are interchangeable (any one can learn any
+    norm; the activation network then picks it), so a map labelled ``serve_guest[0]``
+    may show another guest. The world knows better: the domain task uses the shared
+    features, a norm instance the shared ones and its own entity's; and the modality
+    gives the sign its entity weights start from (+ obligation, - prohibition).
+    Returns ``mask [K+1, D]`` (1 allowed, 0 fixed at zero) and ``prior [K+1, D]``.
+    """
+    n_features = problem.mdp.n_features
+    mask = np.ones((problem.n_rewards, n_features))
+    prior = np.zeros_like(mask)
+    if len(problem.feature_entities) != n_features:  # a problem without entity structure
+        return mask, prior
+    entity = np.array([-1 if e is None else e for e in problem.feature_entities])
+    sign = {"obligation": 1.0, "prohibition": -1.0}
+    for k, spec in enumerate(problem.rewards):
+        own = entity == (-1 if spec.entity is None else spec.entity)
+        mask[k] = (entity == -1) | own
+        if spec.entity is not None:
+            prior[k, own] = 0.5 * sign.get(spec.modality or "", 0.0)
+    return mask, prior
+
+
 class CNIRL(Learner):
     name: ClassVar[str] = "cnirl"
     description: ClassVar[str] = "Context-sensitive norm IRL: K+1 linear rewards, an MLP activation over them, one batched soft VI per step"
@@ -59,7 +84,7 @@ class CNIRL(Learner):
         problem: LearningProblem,
         *,
         seed: int = 0,
-        lr_theta: float = 0.05,
+        lr_theta: float = 0.15,
         lr_alpha: float = 0.01,
         l2: float = 1e-5,
         hidden: tuple[int, ...] = (16, 20, 10),
@@ -71,6 +96,7 @@ class CNIRL(Learner):
         vi_max_iter: int = 1000,
         anderson: int = 1,
         extrapolate: bool = True,
+        structured: bool = True,
     ) -> None:
         if dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
@@ -79,7 +105,8 @@ class CNIRL(Learner):
         hidden = tuple(int(h) for h in hidden)
         super().__init__(problem, seed=seed, lr_theta=lr_theta, lr_alpha=lr_alpha, l2=l2, hidden=hidden,
                          nonlinearity=nonlinearity, theta_init=theta_init, dtype=dtype, vi_tol=vi_tol,
-                         adjoint_tol=adjoint_tol, vi_max_iter=vi_max_iter, anderson=anderson, extrapolate=extrapolate)
+                         adjoint_tol=adjoint_tol, vi_max_iter=vi_max_iter, anderson=anderson, extrapolate=extrapolate,
+                         structured=structured)
         self.dtype = _DTYPES[dtype]
         self.l2, self.vi_tol, self.adjoint_tol, self.vi_max_iter = float(l2), float(vi_tol), float(adjoint_tol), int(vi_max_iter)
         self.anderson, self.extrapolate = int(anderson), bool(extrapolate)
@@ -91,7 +118,10 @@ class CNIRL(Learner):
         self._transitions = DeterministicTransitions(mdp.next_state)
 
         self._generator = torch.Generator().manual_seed(self.seed)
-        self.theta = torch.nn.Parameter(theta_init * torch.randn(self.n_rewards, mdp.n_features, generator=self._generator, dtype=self.dtype))
+        mask, prior = reward_structure(problem) if structured else (np.ones((self.n_rewards, mdp.n_features)), 0.0)
+        self._theta_mask = torch.as_tensor(mask, dtype=self.dtype)
+        noise = theta_init * torch.randn(self.n_rewards, mdp.n_features, generator=self._generator, dtype=self.dtype)
+        self.theta = torch.nn.Parameter((noise + torch.as_tensor(prior, dtype=self.dtype)) * self._theta_mask)
         self.alpha = self._build_network(problem.activation_size, hidden, _NONLINEARITIES[nonlinearity])
         self._optimizer = torch.optim.Adam([
             {"params": [self.theta], "lr": float(lr_theta)},
@@ -174,8 +204,8 @@ class CNIRL(Learner):
     # --- the model --------------------------------------------------------------------------
 
     def reward_tensor(self) -> Tensor:
-        """``[K+1, S]`` = theta . phi (differentiable)."""
-        return self.theta @ self._phi.T
+        """``[K+1, S]`` = theta . phi (differentiable), theta restricted to each function's features."""
+        return (self.theta * self._theta_mask) @ self._phi.T
 
     def _activation_T(self, inputs_T: Tensor) -> Tensor:
         """``[K+1, B]`` activation weights from standardised ``[F, B]`` inputs (steps last, see mixed_q_T)."""
