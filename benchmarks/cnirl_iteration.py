@@ -34,7 +34,6 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -109,7 +108,7 @@ class LoopCNIRL:
         from normsim.planning import _CHECK_EVERY, _GUARD_EVERY, _effective_tol, _low
 
         self.check_every, self.guard_every = _CHECK_EVERY, _GUARD_EVERY
-        p, mdp = learner.problem, learner.problem.mdp
+        mdp = learner.problem.mdp
         self.S, self.A, self.K = mdp.n_states, mdp.n_actions, learner.n_rewards
         self.gamma, self.beta, self.l2 = learner.gamma, learner.beta, learner.l2
         self.tol = _effective_tol(learner.vi_tol, torch.float64)
@@ -124,6 +123,8 @@ class LoopCNIRL:
         x = ((learner._features(demos.states, demos.contexts) - learner._input_mean) / learner._input_std).tolist()
         self.steps = list(zip(demos.states.tolist(), demos.actions.tolist(), x))
         self.params = [learner.theta.detach().tolist()] + [t.detach().tolist() for t in learner.alpha.parameters()]
+        mask = getattr(learner, "_theta_mask", None)  # which features each reward function may use
+        self.mask = torch.ones_like(learner.theta).tolist() if mask is None else mask.tolist()
         opt = learner._optimizer
         self.adam = []  # per parameter: [lr, beta1, beta2, eps, step, m, v]
         for group in opt.param_groups:
@@ -197,7 +198,8 @@ class LoopCNIRL:
         S, A, K, gamma, beta = self.S, self.A, self.K, self.gamma, self.beta
         theta = self.params[0]
         D = len(theta[0])
-        R = [[sum(theta[k][d] * self.phi[s][d] for d in range(D)) for s in range(S)] for k in range(K)]
+        mask = self.mask
+        R = [[sum(theta[k][d] * mask[k][d] * self.phi[s][d] for d in range(D)) for s in range(S)] for k in range(K)]
 
         # forward: U = beta V, per reward function, per state, per valid action
         def sweep(U):
@@ -298,7 +300,7 @@ class LoopCNIRL:
                                                    self.adjoint_tol, 0.0, joint=True)
         self.y_prev, self.y = self.y, y
         dR = [[sum(Gl[k][s]) + gamma * y[k][s] for s in range(S)] for k in range(K)]
-        g_theta = [[sum(dR[k][s] * self.phi[s][d] for s in range(S)) for d in range(D)] for k in range(K)]
+        g_theta = [[mask[k][d] * sum(dR[k][s] * self.phi[s][d] for s in range(S)) for d in range(D)] for k in range(K)]
 
         # loss gradients (loss = l2 * sum W^2 - loglik) and Adam, by loops
         grads = [g_theta]

@@ -36,6 +36,10 @@ It is differentiable in ``R`` through a ``torch.autograd.Function``: the forward
 no_grad; the backward solves the adjoint of the fixed point (eq. 5 of the paper,
 dQ/dR = (I - gamma P pi)^-1 ..., transposed) by its own accelerated, warm-startable
 fixed-point iteration, so a gradient costs about a forward and no graph of sweeps is kept.
+The adjoint solves sure self-loops (absorbing goals, "stay") exactly per state (a Jacobi
+splitting: the same fixed point, far fewer iterations when a policy settles on a cell),
+and measures its residual against the largest of the K adjoints, since all K feed one
+gradient.
 
 Layout: internally values are carried as ``U = beta * V`` and per-action tensors as
 action-major ``[K, A, S]`` storage (``Q`` is returned as its ``[K, S, A]`` view): CPU
@@ -43,10 +47,9 @@ reductions over a small trailing axis are several times slower than over a middl
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Protocol, runtime_checkable
-
-import warnings
 
 import numpy as np
 import torch
