@@ -80,6 +80,21 @@ class Learner(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} has no norm activations")
 
 
+def demonstration_arrays(problem: LearningProblem, demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
+    """The demonstrations' states and actions as int64, checked against the problem."""
+    mdp = problem.mdp
+    states = np.asarray(demos.states, dtype=np.int64)
+    actions = np.asarray(demos.actions, dtype=np.int64)
+    if states.size == 0:
+        raise ValueError("no demonstration steps to learn from")
+    if states.min() < 0 or states.max() >= mdp.n_states or actions.min() < 0 or actions.max() >= mdp.n_actions:
+        raise ValueError("demonstration states or actions out of range for this problem")
+    bad = ~mdp.valid[states, actions]
+    if bad.any():
+        raise ValueError(f"{int(bad.sum())} demonstration steps take an action that is invalid in their state")
+    return states, actions
+
+
 # --- registry ---------------------------------------------------------------------------
 
 

@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from normsim.demos import Demonstrations
-from normsim.learners.base import Learner
+from normsim.learners.base import Learner, demonstration_arrays
 from normsim.worlds.tabular import LearningProblem
 
 STATE_FORMAT = "normsim.bc"
@@ -86,12 +86,7 @@ class BehaviouralCloning(Learner):
 
     # --- Learner --------------------------------------------------------------------------
     def setup(self, demos: Demonstrations) -> None:
-        states = np.asarray(demos.states, dtype=np.int64)
-        actions = np.asarray(demos.actions, dtype=np.int64)
-        if states.size == 0:
-            raise ValueError("no demonstration steps to learn from")
-        if not self.problem.mdp.valid[states, actions].all():
-            raise ValueError("some demonstration steps take an action that is invalid in their state")
+        states, actions = demonstration_arrays(self.problem, demos)
         onehot, scaled = self._raw(states, demos.contexts)
         if not self._fitted:  # a loaded state keeps its own normaliser
             self._mean, self._std = scaled.mean(0), scaled.std(0, unbiased=False).clamp_min(1e-6)

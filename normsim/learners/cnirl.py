@@ -40,7 +40,7 @@ import torch
 from torch import Tensor
 
 from normsim.demos import Demonstrations
-from normsim.learners.base import Learner
+from normsim.learners.base import Learner, demonstration_arrays
 from normsim.planning import DeterministicTransitions, SolveRecord, masked_logits, mixed_q_T, soft_value_iteration, step_index
 from normsim.worlds.tabular import LearningProblem
 
@@ -161,15 +161,7 @@ class CNIRL(Learner):
 
     def setup(self, demos: Demonstrations) -> None:
         mdp = self.problem.mdp
-        states = np.asarray(demos.states, dtype=np.int64)
-        actions = np.asarray(demos.actions, dtype=np.int64)
-        if states.size == 0:
-            raise ValueError("no demonstration steps to learn from")
-        if states.min() < 0 or states.max() >= mdp.n_states or actions.min() < 0 or actions.max() >= mdp.n_actions:
-            raise ValueError("demonstration states or actions out of range for this problem")
-        bad = ~mdp.valid[states, actions]
-        if bad.any():
-            raise ValueError(f"{int(bad.sum())} demonstration steps take an action that is invalid in their state")
+        states, actions = demonstration_arrays(self.problem, demos)
         contexts = np.asarray(demos.contexts, dtype=np.float32).reshape(len(states), -1)
         x = self._features(states, contexts)
         if not self._normaliser_fitted:  # a loaded state_dict keeps its own normaliser
