@@ -672,7 +672,9 @@ def demonstrations(draw, n_states: int, n_actions: int, context_size: int, valid
     if draw(st.booleans()):
         outcomes["wanted"] = np.array(draw(st.lists(st.booleans(), min_size=len(lengths), max_size=len(lengths))), bool).reshape(-1, 1)
     return Demonstrations(np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64), states, contexts, actions, outcomes,
-                          scenario=draw(st.text(max_size=20)), seed=draw(st.integers(0, 2**62)))
+                          # (YAML text has no control characters: numpy would drop a trailing NUL)
+                          scenario=draw(st.text(st.characters(blacklist_categories=("Cs", "Cc")), max_size=20)),
+                          seed=draw(st.integers(0, 2**62)))
 
 
 def _valid_demos(data, small) -> None:
@@ -1149,3 +1151,25 @@ def test_regression_unwritable_outputs_are_normsim_errors(small, tmp_path):
     expect_cli_error("demos", str(small["scenario"]), "--episodes", "1", "--out", str(tmp_path / "folder.npz"))
     expect_cli_error("train", str(small["scenario"]), "--demos", str(small["demos_file"]), "--iterations", "1",
                      "--out", str(blocker / "model"))
+
+
+def test_regression_control_characters_and_bad_explicit_tags(tmp_path):
+    """PyYAML's reader error (raised while the loader is built) and its constructors' ValueError/KeyError
+    on ``!!int x`` escaped as raw exceptions; both are now errors at their line and column."""
+    text = (ROOT / "norms" / "cocktail_party.yaml").read_text()
+    cases = {
+        "ctrl.yaml": (text.replace("authority: host", "authority: ho\x1bst"), "authority: ho", "#x001b"),
+        "int.yaml": (text.replace("priority: 1", "priority: !!int one", 1), "priority: ", "!!int"),
+        "float.yaml": (text.replace("sanction: 3.0", "sanction: !!float 0x1F", 1), "sanction: ", "!!float"),
+        "bool.yaml": (text.replace("priority: 1", "priority: !!bool 1", 1), "priority: ", "!!bool"),
+    }
+    for name, (bad, needle, word) in cases.items():  # the fault starts right after `needle`
+        path = tmp_path / name
+        path.write_text(bad, encoding="utf-8")
+        with pytest.raises(NormsimError) as caught:
+            normsim.load_norms(str(path))
+        check_error(caught.value)
+        offset = bad.index(needle) + len(needle)
+        line, col = bad.count("\n", 0, offset) + 1, offset - bad.rfind("\n", 0, offset)
+        assert (caught.value.line, caught.value.col) == (line, col), (name, str(caught.value))
+        assert word in caught.value.message

@@ -57,8 +57,8 @@ FULL = (
     Comparison("marathon", 1, 500, 200, 20, 200, BASELINES),
 )
 QUICK = (
-    Comparison("cocktail_party", 1, 60, 60, 15, 20, BASELINES),
-    Comparison("marathon", 1, 60, 60, 15, 20, BASELINES),
+    Comparison("cocktail_party", 1, 50, 45, 15, 20, BASELINES),
+    Comparison("marathon", 1, 50, 45, 15, 20, BASELINES),
 )
 
 

@@ -56,7 +56,7 @@ class ScalingSetting:
     max_gib: float  # the augmented MDP's memory guard
 
 
-FULL = ScalingSetting(budget=10.0, baseline_objects=tuple(range(1, 11)), demos=50, timed=5, max_gib=6.0,
+FULL = ScalingSetting(budget=10.0, baseline_objects=tuple(range(1, 16)), demos=50, timed=5, max_gib=6.0,
                       cnirl_objects=(1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20))
 QUICK = ScalingSetting(budget=0.5, baseline_objects=tuple(range(1, 9)), demos=10, timed=2, max_gib=1.0,
                        cnirl_objects=(1, 2, 5, 10, 20))
@@ -122,7 +122,8 @@ def scaling(scenario: str, setting: ScalingSetting, series: dict[str, tuple[str,
             try:
                 row = time_learner(world, demos, name, setting.timed, setting.budget, hyper, seed)
             except NormsimError as error:  # the augmented MDP's memory guard
-                rows.append({"objects": n, "seconds": None, "stopped": f"memory guard ({error.message})"})
+                what = "state space" if error.field == "max_states" else f"transitions > {setting.max_gib:g} GiB"
+                rows.append({"objects": n, "seconds": None, "stopped": f"memory guard ({what})", "detail": error.message})
                 log(f"{scenario} {label} N={n}: stopped, {error.message}")
                 break
             rows.append(row)
@@ -130,7 +131,8 @@ def scaling(scenario: str, setting: ScalingSetting, series: dict[str, tuple[str,
             if row["seconds"] > setting.budget:
                 if i + 1 < len(objects):
                     rows.append({"objects": objects[i + 1], "seconds": None,
-                                 "stopped": f"time budget ({row['seconds']:.2f} s > {setting.budget:g} s per iteration at N={n})"})
+                                 "stopped": f"time budget ({row['seconds']:.1f} s > {setting.budget:g} s)",
+                                 "detail": f"{row['seconds']:.3f} s per iteration at N={n}"})
                 break
         results[label] = rows
     return results

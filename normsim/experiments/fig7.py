@@ -27,8 +27,8 @@ FULL = (
     Comparison("marathon", 5, 500, 300, 20, 200, LEARNERS_FULL),
 )
 QUICK = (
-    Comparison("cocktail_party", 5, 60, 60, 15, 20, LEARNERS_QUICK),
-    Comparison("marathon", 5, 60, 60, 15, 20, LEARNERS_QUICK),
+    Comparison("cocktail_party", 5, 40, 40, 10, 15, LEARNERS_QUICK),
+    Comparison("marathon", 5, 40, 40, 10, 15, LEARNERS_QUICK),
 )
 
 

@@ -25,7 +25,11 @@ smoothing ``pseudo_count`` on every cell. The joint context moves as the product
 entities; the cell moves deterministically (``mdp.next_state``). Terminal cells are
 absorbing with their context frozen (the episode is over there). The estimated model is
 Markov in (s, c) only: what the context does not show (the marathon runner's position,
-a guest's remaining patience) is averaged over, which is the baselines' handicap.
+a guest's remaining patience) is averaged over, which is the baselines' handicap. A second
+one is timing: a reward on S x C pays for the state the robot is in *after* the humans
+reacted, so a served guest's help lands in (its cell, not wanting) -- the very state of a
+disturbance; the baselines tell the two apart only through the estimated context dynamics
+and the states on the way.
 
 Transitions are never dense. Two exact representations of the same operator implement
 ``planning.Transitions`` (so the planning module's soft value iteration, with its
