@@ -123,7 +123,10 @@ def _hyperparameters(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
         key, sep, value = item.partition("=")
         if not sep:
             raise NormsimError(f"expected NAME=VALUE, got {item!r}", field="--hp")
-        pairs.append((key.strip(), yaml.safe_load(value)))
+        try:
+            pairs.append((key.strip(), yaml.safe_load(value)))
+        except yaml.YAMLError as error:
+            raise NormsimError(f"{key.strip()}: not a YAML value ({error})", field="--hp") from None
     return tuple(pairs)
 
 
