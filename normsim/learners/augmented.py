@@ -74,7 +74,7 @@ from torch import Tensor
 
 from normsim.demos import Demonstrations
 from normsim.errors import NormsimError
-from normsim.learners.base import Learner
+from normsim.learners.base import Learner, demonstration_arrays
 from normsim.planning import SparseTransitions, boltzmann_policy, masked_logits
 from normsim.worlds.tabular import LearningProblem
 
@@ -520,16 +520,7 @@ class AugmentedLearner(Learner):
         self._init_parameters()
 
     def setup(self, demos: Demonstrations) -> None:
-        mdp = self.problem.mdp
-        states = np.asarray(demos.states, dtype=np.int64)
-        actions = np.asarray(demos.actions, dtype=np.int64)
-        if states.size == 0:
-            raise ValueError("no demonstration steps to learn from")
-        if states.min() < 0 or states.max() >= mdp.n_states or actions.min() < 0 or actions.max() >= mdp.n_actions:
-            raise ValueError("demonstration states or actions out of range for this problem")
-        bad = ~mdp.valid[states, actions]
-        if bad.any():
-            raise ValueError(f"{int(bad.sum())} demonstration steps take an action that is invalid in their state")
+        demonstration_arrays(self.problem, demos)  # the shared checks; the arrays are indexed below
         if self.aug is None:  # a loaded state_dict brings its own context model
             self._build(demos)
         self._raw_demos = demos
