@@ -25,7 +25,7 @@ import numpy as np
 from normsim.evaluation.compliance import ComplianceWrapper
 from normsim.evaluation.rollout import episode_seed
 from normsim.expert import NormExpert
-from normsim.ontology import validate_paths
+from normsim.validate import validate_paths
 from normsim.worlds import ROBOT, World, make_env, make_world, scripted_policy
 
 NORMS = Path(__file__).resolve().parent / "norms" / "guest_of_honour.yaml"
@@ -36,7 +36,7 @@ def waiting_times(world: World, episodes: int, seed: int) -> tuple[np.ndarray, f
     env = ComplianceWrapper(make_env(world))
     inner = env.unwrapped
     policies = {ROBOT: NormExpert(world), **{a: scripted_policy(inner, a) for a in inner.possible_agents[1:]}}
-    waits: list[list[int]] = [[] for _ in range(world.n_entities)]
+    waits: list[list[int]] = [[] for _ in range(world.kinds["guest"].count)]
     for episode in range(episodes):
         s = episode_seed(seed, episode)  # the same human plans for both norm files
         observations, _ = env.reset(seed=s)
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     # 1. A typo here (say `self.want`) would be reported as FILE:LINE:COL: field: message.
-    summaries, problems = validate_paths([str(NORMS)])
+    summaries, problems = validate_paths([str(NORMS)], scenario="cocktail_party")
     print("\n".join(summaries + problems))
     if problems:
         return 2

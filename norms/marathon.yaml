@@ -25,7 +25,7 @@ norms:
     # in its lane. (Penalising its whole visible range, as the published code does,
     # walls off every lane once two ranges overlap, and a modular expert then stops.)
     target: robot.x == self.x && self.y - robot.y >= 0 && self.y - robot.y <= 1
-    activation: self.passing_by
+    activation: self.passing_by && robot.y <= self.y   # until the car is past it
     deactivation: robot.y > self.y
     sanction: 10.0
     authority: runner

@@ -29,17 +29,29 @@ def _world(args: argparse.Namespace):
     return make_world(args.scenario, **_overrides(args))
 
 
+def _objects(world) -> str:
+    """``2 guests``, ``5 supply_locations, 1 runner``."""
+    return ", ".join(k.describe() for k in world.kinds.values())
+
+
 def _print_rates(label: str, metrics: dict[str, Any]) -> None:
     fmt = lambda v: "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"  # noqa: E731
-    print(f"{label:>10}: help {fmt(metrics['help_rate'])}  avoid-failure {fmt(metrics['avoid_failure_rate'])}")
+    print(f"{label:>10}: help {fmt(metrics.get('help_rate'))}  avoid-failure {fmt(metrics.get('avoid_failure_rate'))}")
+
+
+def _print_meanings(world) -> None:
+    """What each rate counts and which way is good, as the scenario file declares it."""
+    from normsim.evaluation.metrics import describe
+
+    for name, meaning in describe(world).items():
+        print(f"  {name}: {meaning}")
 
 
 # --- commands -----------------------------------------------------------------
 def cmd_validate(args: argparse.Namespace) -> int:
-    import normsim.worlds  # noqa: F401  (registers the worlds' vocabularies)
-    from normsim.ontology import main_validate
+    from normsim.validate import main_validate
 
-    return main_validate(args.paths)
+    return main_validate(args.paths, args.scenario)
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
@@ -50,7 +62,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
     result = rollout(world, episodes=args.episodes, seed=args.seed, record=True, progress=True)
     save_demonstrations(result.demos, args.out)
     print(f"{args.out}: {args.episodes} episodes, {result.demos.n_steps} steps of {world.scenario.name} "
-          f"({world.n_entities} {world.kind}), seed {args.seed}")
+          f"({_objects(world)}), seed {args.seed}")
     _print_rates("expert", result.metrics)
     return 0
 
@@ -71,6 +83,7 @@ def _robot_policy(spec: str, world):
 
 
 def cmd_rollout(args: argparse.Namespace) -> int:
+    from normsim.evaluation.metrics import describe
     from normsim.evaluation.rollout import RandomPolicy, rollout
     from normsim.experiments.sweep import finite
 
@@ -94,9 +107,10 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         save_gif(result.frames, args.render)
     summary = result.summary()
     if args.json:
-        print(json.dumps(finite(summary), indent=2))
+        print(json.dumps(finite({**summary, "metric_definitions": describe(world)}), indent=2))
     else:
         _print_rates("robot", result.metrics)
+        _print_meanings(world)
         for norm_id, row in result.norms.items():
             print(f"  {norm_id:<20} {row['modality']:<12} activated {row['activated']:>5}  "
                   f"fulfilled {row['fulfilled']:>5}  violated {row['violated']:>5}")
@@ -140,6 +154,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    from normsim.evaluation.metrics import describe
     from normsim.evaluation.rollout import LearnerPolicy
     from normsim.experiments.sweep import finite
     from normsim.training import evaluate_policy, load_model
@@ -149,10 +164,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, args.seed, progress=not args.json)
     result = {"learner": learner.name, "iterations": learner.iteration, **result}
     if args.json:
-        print(json.dumps(finite(result), indent=2))
+        print(json.dumps(finite({**result, "metric_definitions": describe(world)}), indent=2))
     else:
         _print_rates(learner.name, result)
         _print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+        _print_meanings(world)
     return 0
 
 
@@ -268,6 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="check norm and scenario files")
     p.add_argument("paths", nargs="+", help="files or folders (every YAML file inside)")
+    p.add_argument("--scenario", help="check norm files as this scenario's norms (its vocabulary, every cell)")
 
     p = sub.add_parser("demos", help="write expert demonstrations")
     _scenario_args(p)

@@ -63,21 +63,31 @@ class NormMonitor:
         k = len(self.world.instances)
         self.active = np.zeros(k, bool)
         self.judged = np.zeros(k, bool)  # this period already fulfilled or violated
-        self.events: list[tuple[str, str, int]] = []  # (event, norm id, entity) of the last step
+        self.events: list[tuple[str, str, int | None]] = []  # (event, norm id, entity) of the last step
+        # This episode's counts per instance: activation periods, fulfilled, violated.
+        self.periods = np.zeros(k, np.int64)
+        self.fulfilled = np.zeros(k, np.int64)
+        self.violated = np.zeros(k, np.int64)
 
     def observe(self, env: NormEnv) -> np.ndarray:
-        """Switch instances on or off on the current state and context; returns the active mask."""
+        """Switch instances on or off on the current state and context; returns the active mask.
+
+        Each norm's activation and deactivation are evaluated once for all entities of its kind.
+        """
         self.events = []
-        scopes = env.norm_scopes()
-        for j, inst in enumerate(self.world.instances):
-            scope = scopes[inst.entity]
-            if self.active[j]:
-                if inst.deactivation.evaluate(scope):
-                    self._close(j)
-            elif inst.activation.evaluate(scope):
+        changed: list[tuple[int, bool]] = []
+        for (block, *_), (on, off) in zip(self.world.norm_switches, env.unwrapped.norm_switches(self.world)):
+            active = self.active[block]
+            changed += [(block.start + j, False) for j in np.flatnonzero(active & off)]
+            changed += [(block.start + j, True) for j in np.flatnonzero(~active & on)]
+        for j, opening in sorted(changed):
+            if opening:
                 self.active[j], self.judged[j] = True, False
-                self.tallies[inst.norm.id].activated += 1
+                self.periods[j] += 1
+                self.tallies[self.world.instances[j].norm.id].activated += 1
                 self._event("activated", j)
+            else:
+                self._close(j)
         return self.active
 
     def judge(self, state: int) -> None:
@@ -112,16 +122,22 @@ class NormMonitor:
         tally = self.tallies[self.world.instances[j].norm.id]
         if fulfilled:
             tally.fulfilled += 1
+            self.fulfilled[j] += 1
         else:
             tally.violated += 1
+            self.violated[j] += 1
         self._event("fulfilled" if fulfilled else "violated", j)
 
     def _event(self, what: str, j: int) -> None:
         inst = self.world.instances[j]
-        self.events.append((what, inst.norm.id, inst.entity))
+        self.events.append((what, inst.norm.id, inst.local))
 
     def report(self) -> dict[str, dict]:
         return {norm_id: tally.as_dict() for norm_id, tally in self.tallies.items()}
+
+    def episode_counts(self) -> dict[str, np.ndarray]:
+        """This episode's per-instance counts ([K] each): ``periods``, ``fulfilled``, ``violated``."""
+        return {"periods": self.periods.copy(), "fulfilled": self.fulfilled.copy(), "violated": self.violated.copy()}
 
 
 def norm_weights(world: World, active: np.ndarray, robot_cell: tuple[int, int]) -> np.ndarray:
@@ -131,8 +147,9 @@ def norm_weights(world: World, active: np.ndarray, robot_cell: tuple[int, int]) 
     weights[0] = 1.0
     obligations = [j for j in np.flatnonzero(active) if instances[j].norm.modality == OBLIGATION]
     if obligations:
-        cells = world.entity_cells
-        rank = lambda j: (-instances[j].norm.priority, np.hypot(*(cells[instances[j].entity] - robot_cell)), j)  # noqa: E731
+        gap = world.instance_cells - np.asarray(robot_cell, float)
+        distance = np.nan_to_num(np.hypot(gap[:, 0], gap[:, 1]), nan=0.0)  # a global instance is everywhere
+        rank = lambda j: (-instances[j].norm.priority, distance[j], j)  # noqa: E731
         weights[1 + min(obligations, key=rank)] = 1.0
     for j in np.flatnonzero(active):
         if instances[j].norm.modality == PROHIBITION:

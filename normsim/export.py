@@ -88,11 +88,18 @@ class ExportResult:
 
 
 # --- held-out data ------------------------------------------------------------------------
-def _status_fields(world: World) -> list[str]:
-    from normsim.ontology import WORLDS
+def _bound_kind(world: World):
+    """The one entity kind the norms bind to (export reads one reward function per entity of it)."""
+    kinds = {norm.for_each for norm in world.norm_set.norms}
+    if len(kinds) != 1 or None in kinds:
+        raise NormsimError(f"export-norms reads norms bound to one entity kind; {world.scenario.name}'s bind to "
+                           f"{', '.join(sorted(str(k) for k in kinds))}", field="norms")
+    return world.kinds[kinds.pop()]
 
-    fields = WORLDS[world.scenario.world].vocabulary.entity_fields.get(world.kind, {})
-    return [name for name, kind in fields.items() if kind is bool]
+
+def _status_fields(world: World) -> list[str]:
+    spec = _bound_kind(world).spec
+    return [name for name, field in spec.status.items() if field.type == "bool"]
 
 
 def _held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,7 +107,7 @@ def _held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.
     from normsim.evaluation.rollout import LearnerPolicy, episode_seed
     from normsim.worlds import ROBOT, make_env, scripted_policy
 
-    fields = _status_fields(world)
+    fields, kind, n = _status_fields(world), _bound_kind(world).name, _bound_kind(world).count
     env = make_env(world)
     robot = LearnerPolicy(learner, world)
     humans = {agent: scripted_policy(env, agent) for agent in env.possible_agents[1:]}
@@ -112,14 +119,14 @@ def _held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.
         for i, (agent, policy) in enumerate(humans.items(), start=1):
             policy.reset(env, agent, np.random.default_rng([s, i]))
         while env.agents:
-            _, entities = env.norm_variables()
-            statuses.append([[bool(entity[f]) for f in fields] for entity in entities])
+            status = env.status[kind]
+            statuses.append(np.stack([status[f] for f in fields], axis=1) if fields else np.zeros((n, 0), bool))
             states.append(env.state_index)
             contexts.append(observations[ROBOT]["observation"][2:])
             actions = {agent: humans[agent].act(observations[agent]) for agent in env.agents[1:]}
             actions[ROBOT] = robot.act(observations[ROBOT])
             observations, *_ = env.step(actions)
-    n, f = world.n_entities, len(fields)
+    f = len(fields)
     return (np.asarray(states, np.int64), np.asarray(contexts, np.float32).reshape(len(states), -1),
             np.asarray(statuses, bool).reshape(len(states), n, f))
 
@@ -130,9 +137,9 @@ def _forms(world: World) -> list[tuple[Norm, np.ndarray]]:
     forms: dict[tuple[str, str], tuple[Norm, np.ndarray]] = {}
     for inst in world.instances:
         key = (inst.norm.applies, inst.norm.target)
-        norm, rows = forms.setdefault(key, (inst.norm, np.zeros((world.n_entities, world.mdp.n_states))))
+        norm, rows = forms.setdefault(key, (inst.norm, np.zeros((_bound_kind(world).count, world.mdp.n_states))))
         if norm.id == inst.norm.id:
-            rows[inst.entity] = world.targets[inst.index]
+            rows[inst.local] = world.targets[inst.index]
     return list(forms.values())
 
 
@@ -280,7 +287,7 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     header = (
         f"# Exported by `normsim export-norms` from the model {Path(model_dir)} ({learner.name}, "
         f"{learner.iteration} iterations, seed {info['seed']}),\n"
-        f"# trained on scenario {world.scenario.name} with {world.n_entities} {world.kind} "
+        f"# trained on scenario {world.scenario.name} with {_bound_kind(world).count} {_bound_kind(world).name} "
         f"(norm file {world.scenario.norms_path.name}). Read off the model, not written by hand.\n"
         f"# Fitted on {len(states)} steps of {episodes} held-out episodes of the learned policy (seed {seed}): activation\n"
         f"# at threshold {threshold:g}; sanctions calibrated at expert_beta {world.scenario.expert_beta:g}. Mean log-likelihood of\n"
@@ -301,7 +308,7 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
     from normsim.planning import solve_q
 
     factors = 2.0 ** np.linspace(-3, 3, steps)
-    mdp, beta_e, N = exported.mdp, exported.scenario.expert_beta, exported.n_entities
+    mdp, beta_e, N = exported.mdp, exported.scenario.expert_beta, _bound_kind(exported).count
     cells = [tuple(c) for c in mdp.cells[states].tolist()]
     w = np.stack([norm_weights(exported, a, c) for a, c in zip(active, cells)])  # [T, K'+1], the expert's rule
     M, G = len(norms_out), len(factors)

@@ -332,7 +332,7 @@ def save_pictures(world: World, learner: Learner, demos: Demonstrations, out: Pa
     try:
         maps = learner.rewards().reshape(len(names), grid.height, grid.width).transpose(0, 2, 1)
         plot_reward_maps(maps, names, out / "reward_maps.png", goal_cells=world.scenario.domain.goal,
-                         entity_cells=[tuple(c) for c in world.entity_cells.tolist()])
+                         entity_cells=[tuple(c) for c in world.fixed_cells.tolist()])
         saved.append(out / "reward_maps.png")
     except NotImplementedError:
         pass

@@ -14,7 +14,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SMALL_PARTY = """\
 # The cocktail party on a 6 x 6 grid: fast enough to train in a test.
 name: small_party
-world: cocktail_party
 norms: ../norms/small_party.yaml
 objects: 1
 grid: {width: 6, height: 6}
@@ -29,12 +28,33 @@ gamma: 0.9
 beta: 5.0
 expert_beta: 15.0
 horizon: 25
+params:
+  want_start_per_guest: 3
+  want_duration: 10
 entities:
-  guest: [[1, 4], [4, 1], [2, 2], [4, 3]]
-humans:
   guest:
-    want_start: {low: 0, high_per_object: 3}
-    want_duration: 10
+    cells: [[1, 4], [4, 1], [2, 2], [4, 3]]
+    agent: true
+    status:
+      want_start: {type: int, initial: {uniform_int: [0, "params.want_start_per_guest * N"]}}
+      wants: {type: bool, context: true, initial: "self.want_start == 0"}
+      served: {type: bool}
+    actions: [content, ask]
+    policy:
+      - when: "!self.served && t + 1 >= self.want_start && t + 1 < self.want_start + params.want_duration"
+        action: ask
+      - action: content
+    rules:
+      - when: robot.x == self.x && robot.y == self.y && self.wants
+        set: {served: true}
+      - set: {wants: "action == 'ask' && !self.served"}
+    display:
+      - {when: self.wants, status: wants}
+      - {when: self.served, status: served}
+      - {status: content}
+metrics:
+  help_rate: {norm: serve_guest, count: fulfilled, per: period, better: higher, description: requests served}
+  avoid_failure_rate: {norm: do_not_disturb, count: violated, per: entity, better: lower, description: guests disturbed}
 reward_features:
   - name: at_goal
     value: robot.at_goal

@@ -20,7 +20,7 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
 
 def test_validate_shipped_files(capsys):
     code, out, err = run(capsys, "validate", "norms", "scenarios")
-    assert code == 0 and len(out.strip().splitlines()) == 4 and not err
+    assert code == 0 and len(out.strip().splitlines()) == 6 and not err
 
 
 def test_demos_file_round_trip(tmp_path, capsys):
@@ -29,7 +29,7 @@ def test_demos_file_round_trip(tmp_path, capsys):
     assert code == 0 and "4 episodes" in out
     demos = load_demonstrations(path)
     assert demos.n_episodes == 4 and demos.contexts.shape == (demos.n_steps, 3) and demos.seed == 7
-    assert demos.outcomes["helped"].shape == (4, 3) and "name: cocktail_party" in demos.scenario
+    assert demos.outcomes["fulfilled"].shape == (4, 6) and "name: cocktail_party" in demos.scenario  # [episodes, norm instances]
 
 
 def test_demos_loader_names_the_problem(tmp_path, capsys):

@@ -47,7 +47,8 @@ from normsim.cli import main as cli_main
 from normsim.demos import FORMAT, FORMAT_VERSION, Demonstrations, load_demonstrations, save_demonstrations
 from normsim.errors import CheckpointError, DemonstrationsError, NormsimError
 from normsim.evaluation.rollout import RandomPolicy, rollout
-from normsim.ontology import load_scenario, validate_paths
+from normsim.ontology import load_scenario
+from normsim.validate import validate_paths
 from normsim.training import TrainConfig, check_demonstrations, load_model, read_model_info, train
 from normsim.worlds import ROBOT, make_env, make_world, scripted_policy
 from small_world import write_small_party
@@ -276,12 +277,16 @@ def feature_data(draw, world: str, name: str, kind: str) -> dict[str, Any]:
     return feature
 
 
+def _unique_cells(width: int, height: int, low_y: int = 0, max_size: int = 6) -> st.SearchStrategy[list[list[int]]]:
+    cells = st.tuples(st.integers(0, width - 1), st.integers(low_y, height - 1)).map(list)
+    return st.lists(cells, min_size=1, max_size=max_size, unique_by=tuple)
+
+
 @st.composite
 def party_scenario(draw) -> dict[str, Any]:
     data = yaml.safe_load((ROOT / "scenarios" / "cocktail_party.yaml").read_text())
     width, height = draw(st.integers(3, 12)), draw(st.integers(3, 12))
     data["grid"] = {"width": width, "height": height}
-    data["objects"] = draw(st.integers(1, 4))
     moves = draw(st.lists(st.sampled_from(["right", "left", "up", "down"]), unique=True))
     data["actions"] = draw(st.permutations(moves + ["stay"]))
     data["robot"]["start"] = draw(_cells(width, height))
@@ -292,13 +297,12 @@ def party_scenario(draw) -> dict[str, Any]:
     }
     if draw(st.booleans()):
         data["domain"]["terminal"] = draw(st.booleans())
-    data["entities"] = {"guest": draw(st.lists(_cells(width, height), min_size=1, max_size=6))}
-    guest: dict[str, Any] = {}
-    if draw(st.booleans()):
-        guest["want_start"] = {"low": draw(st.integers(0, 10)), "high_per_object": draw(st.one_of(st.integers(0, 10), st.floats(0, 10)))}
-    if draw(st.booleans()):
-        guest["want_duration"] = draw(st.integers(1, 50))
-    data["humans"] = {"guest": guest} if guest or draw(st.booleans()) else {}
+    cells = draw(_unique_cells(width, height))
+    guest = data["entities"]["guest"]
+    guest["cells"] = cells
+    guest.pop("beyond_listed")  # N <= listed cells: no placement needed
+    data["objects"] = draw(st.integers(1, len(cells)))
+    data["params"] = {"want_start_per_guest": draw(st.integers(0, 10)), "want_duration": draw(st.integers(1, 50))}
     return data
 
 
@@ -307,7 +311,6 @@ def marathon_scenario(draw) -> dict[str, Any]:
     data = yaml.safe_load((ROOT / "scenarios" / "marathon.yaml").read_text())
     width, height = draw(st.integers(2, 4)), draw(st.integers(8, 40))
     data["grid"] = {"width": width, "height": height}
-    data["objects"] = draw(st.integers(1, 4))
     data["actions"] = draw(st.permutations(["lane_up", "lane_down", "forward", "stay"]))
     data["robot"]["start"] = [draw(st.integers(0, width - 1)), 0]
     lanes = draw(st.lists(st.integers(0, width - 1), min_size=1, max_size=width, unique=True))
@@ -316,20 +319,15 @@ def marathon_scenario(draw) -> dict[str, Any]:
         data["domain"]["reward"] = {"at_goal": draw(st.floats(0, 5)), "progress": draw(st.floats(0, 5))}
     else:
         data["domain"]["reward"] = draw(st.floats(0, 5))
-    data["entities"]["supply_location"] = draw(
-        st.lists(st.tuples(st.integers(0, width - 1), st.integers(1, height - 1)).map(list), min_size=1, max_size=6, unique_by=tuple))
-    runner = data["humans"]["runner"]
-    runner["start"] = [draw(st.integers(0, width - 1)), draw(st.integers(0, height - 1))]
-    runner["speed"] = draw(st.floats(0.3, 2.5))
-    runner["busy_speed"] = draw(st.floats(0.3, 2.5))
-    runner["break_probability"] = draw(st.floats(0, 1))
-    runner["break_duration"] = draw(st.integers(1, 6))
-    runner["announce_break"] = draw(st.integers(0, 6))
-    runner["announce_pass_by"] = draw(st.floats(0, 6))
-    runner["lane_change_probability"] = draw(st.floats(0, 1))
-    runner["approach_distance"] = draw(st.integers(0, 3))
-    for key in draw(st.lists(st.sampled_from(sorted(runner)), unique=True, max_size=3)):
-        del runner[key]  # the world's defaults fill in
+    locations = draw(_unique_cells(width, height, low_y=1))
+    data["entities"]["supply_location"]["cells"] = locations
+    data["objects"] = draw(st.integers(1, len(locations)))
+    data["entities"]["runner"]["cells"] = [[draw(st.integers(0, width - 1)), draw(st.integers(0, height - 1))]]
+    params = data["params"]
+    params.update(speed=draw(st.floats(0.3, 2.5)), busy_speed=draw(st.floats(0.3, 2.5)), break_probability=draw(st.floats(0, 1)),
+                  break_duration=draw(st.integers(1, 6)), announce_break=draw(st.floats(0, 6)),
+                  announce_pass_by=draw(st.floats(0, 6)), lane_change_probability=draw(st.floats(0, 1)),
+                  approach_distance=draw(st.floats(0, 3)))
     for feature in data["reward_features"]:
         if feature["name"] == "progress":
             feature["value"] = f"double(robot.y) / {float(height - 1)}"
@@ -349,6 +347,7 @@ def scenario_pair(draw) -> tuple[str, dict[str, Any], dict[str, Any]]:
     scenario["horizon"] = draw(st.integers(1, 60))
     scenario["demonstrations"] = {"train": draw(st.integers(1, 500)), "test": draw(st.integers(1, 500))}
     scenario["norms"] = f"../norms/{world}.yaml"
+    scenario.pop("metrics")  # they name the shipped norms, which a random norm file may lack
     return world, scenario, draw(norms_file(world))
 
 
@@ -415,6 +414,9 @@ def _valid_norm_file(data, folder: Path) -> None:
         assert norm.sanction == written["sanction"] and norm.priority == written["priority"]
     summaries, problems = validate_paths([str(norms_path)])
     assert problems == [] and len(summaries) == 1
+    _, problems = validate_paths([str(norms_path)], scenario=world)  # names, types and every cell: may find faults
+    for line in problems:
+        assert _LINE.match(line), line
 
 
 def _valid_pair(data, folder: Path) -> None:
@@ -426,7 +428,7 @@ def _valid_pair(data, folder: Path) -> None:
     loaded = load_scenario(str(scenario_path))
     assert loaded.objects == scenario["objects"] and len(loaded.load_norms().norms) == len(norms["norms"])
     built = make_world(loaded)
-    assert built.n_entities == scenario["objects"]
+    assert built.kinds[_KINDS[world]].count == scenario["objects"]
     assert np.isfinite(built.expert_rewards).all()
     check_env(built)
     if data.draw(st.booleans(), label="expert episode"):
@@ -571,7 +573,7 @@ _OVERRIDE_VALUES = ["1", "2", "-1", "0", "[1, 2]", "[[0, 0]]", "{a: 1}", "x", ""
 def override_sets(draw, world: str) -> dict[str, Any]:
     """``--set`` overrides: dotted keys of the shipped scenario (or wrong ones), values as typed on a command line."""
     shipped = yaml.safe_load((ROOT / "scenarios" / f"{world}.yaml").read_text())
-    keys = [".".join(map(str, path)) for path in _paths(shipped) if path] + ["bogus", "grid.depth", "entities.guest.99"]
+    keys = [".".join(map(str, path)) for path in _paths(shipped) if path] + ["bogus", "grid.depth", "entities.guest.cells.99"]
     overrides: dict[str, Any] = {}
     for _ in range(draw(st.integers(0, 2))):
         overrides[draw(st.sampled_from(keys))] = draw(st.sampled_from(_OVERRIDE_VALUES))
@@ -670,7 +672,7 @@ def demonstrations(draw, n_states: int, n_actions: int, context_size: int, valid
                                       min_size=steps, max_size=steps)), np.float32).reshape(steps, context_size)
     outcomes = {}
     if draw(st.booleans()):
-        outcomes["wanted"] = np.array(draw(st.lists(st.booleans(), min_size=len(lengths), max_size=len(lengths))), bool).reshape(-1, 1)
+        outcomes["periods"] = np.array(draw(st.lists(st.booleans(), min_size=len(lengths), max_size=len(lengths))), bool).reshape(-1, 1)
     return Demonstrations(np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64), states, contexts, actions, outcomes,
                           # (YAML text has no control characters: numpy would drop a trailing NUL)
                           scenario=draw(st.text(st.characters(blacklist_categories=("Cs", "Cc")), max_size=20)),
@@ -1021,27 +1023,27 @@ def test_regression_a_cell_without_any_valid_action_is_an_error(tmp_path):
 
 def test_regression_marathon_without_listed_locations(tmp_path):
     text = (ROOT / "scenarios" / "marathon.yaml").read_text()
-    text = text.replace("supply_location: [[0, 9], [2, 16], [0, 23], [2, 30], [0, 37]]", "supply_location: []")
+    text = text.replace("cells: [[0, 9], [2, 16], [0, 23], [2, 30], [0, 37]]", "cells: []")
     path = _write(tmp_path, text, "marathon")
     with pytest.raises(NormsimError) as caught:
         make_world(str(path))
     check_error(caught.value)
-    assert caught.value.field == "entities.supply_location"
+    assert caught.value.field == "entities.supply_location.cells"
 
 
 def test_regression_marathon_runner_start_outside_the_grid(tmp_path):
-    text = (ROOT / "scenarios" / "marathon.yaml").read_text().replace("start: [1, 2]", "start: [7, 2]")
+    text = (ROOT / "scenarios" / "marathon.yaml").read_text().replace("cells: [[1, 2]]", "cells: [[7, 2]]")
     path = _write(tmp_path, text, "marathon")
     with pytest.raises(NormsimError) as caught:
         make_world(str(path))
     check_error(caught.value)
-    assert caught.value.field == "humans.runner.start"
+    assert caught.value.flatten()[0].field == "entities.runner.cells[0]"
 
 
 def test_regression_zero_episodes_score_as_undefined():
     world = make_world("cocktail_party", objects=1)
     result = rollout(world, episodes=0)
-    assert np.isnan(result.metrics["help_rate"]) and result.metrics["wants"] == 0
+    assert np.isnan(result.metrics["help_rate"]) and result.norms["serve_guest"]["activated"] == 0
 
 
 def test_regression_demos_seed_and_raw_members(small, tmp_path):

@@ -5,95 +5,25 @@ import pickle
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
-from pydantic import BaseModel, ConfigDict
 
 from normsim.errors import CheckpointError, DemonstrationsError, ExpressionError, NormsimError, OntologyError
 from normsim.ontology import (
-    WORLDS,
     Norm,
     NormSet,
     Vocabulary,
-    WorldSchema,
     compile_expression,
     dump_yaml,
     load_norms,
     load_scenario,
-    main_validate,
-    register_world,
-    validate_paths,
     write_atomic,
 )
+from normsim.validate import main_validate, validate_paths
 
 REPO = Path(__file__).resolve().parents[1]
 NORMS = REPO / "norms"
 SCENARIOS = REPO / "scenarios"
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class WantStart(_Strict):
-    low: int
-    high_per_object: int
-
-
-class Guest(_Strict):
-    want_start: WantStart
-    want_duration: int
-
-
-class PartyHumans(_Strict):
-    guest: Guest
-
-
-class Runner(_Strict):
-    start: tuple[int, int]
-    speed: float
-    busy_speed: float
-    break_probability: float
-    break_duration: int
-    announce_break: int
-    announce_pass_by: int
-    lane_change_probability: float
-    approach_distance: int
-
-
-class MarathonHumans(_Strict):
-    runner: Runner
-
-
-class Keeper(_Strict):
-    patience: int
-
-
-class ToyHumans(_Strict):
-    keeper: Keeper
-
-
-PARTY = WorldSchema(Vocabulary({"guest": {"wants": bool, "served": bool}}), PartyHumans, ("guest",))
-MARATHON = WorldSchema(
-    Vocabulary(
-        {"supply_location": dict.fromkeys(("needs_help", "passing_by", "runner_here", "runner_left", "served"), bool)},
-        {"runner": {"x": float, "y": float, "lane": int, "on_break": bool}},
-    ),
-    MarathonHumans,
-    ("supply_location",),
-)
-TOY = WorldSchema(Vocabulary({"box": {"open": bool}}, {"clock": int}), ToyHumans, ("box",))
-
-
-@pytest.fixture(autouse=True)
-def worlds():
-    """The two real world schemas (unless the worlds registered themselves) and a toy one."""
-    added = [name for name in ("cocktail_party", "marathon", "toy") if name not in WORLDS]
-    for name, schema in (("cocktail_party", PARTY), ("marathon", MARATHON), ("toy", TOY)):
-        if name in added:
-            register_world(name, schema)
-    yield
-    for name in added:
-        del WORLDS[name]
 
 
 GOOD_NORMS = """\
@@ -113,7 +43,6 @@ norms:
 
 TOY_SCENARIO = """\
 name: toy
-world: toy
 norms: toy_norms.yaml
 objects: 1
 grid: {width: 4, height: 3}
@@ -127,10 +56,12 @@ gamma: 0.9
 beta: 5.0
 expert_beta: 15.0
 horizon: 20
+params: {clock: 3}
 entities:
-  box: [[1, 1], [2, 2]]
-humans:
-  keeper: {patience: 3}
+  box:
+    cells: [[1, 1], [2, 2]]
+    status:
+      open: {type: bool}
 reward_features:
   - name: at_goal
     value: robot.at_goal
@@ -147,7 +78,7 @@ norms:
     modality: P
     for_each: box
     target: robot.x == self.x
-    activation: self.open && clock > 2
+    activation: self.open && params.clock > 2
     deactivation: "!self.open"
     sanction: 0
     authority: keeper
@@ -170,19 +101,20 @@ def write(folder: Path, name: str, text: str) -> Path:
     return path
 
 
-def validate(capsys: pytest.CaptureFixture[str], *paths: Path | str) -> tuple[int, str, str]:
-    code = main_validate([str(p) for p in paths])
+def validate(capsys: pytest.CaptureFixture[str], *paths: Path | str, scenario: str | None = None) -> tuple[int, str, str]:
+    code = main_validate([str(p) for p in paths], scenario)
     out, err = capsys.readouterr()
     assert "Traceback" not in out + err
     return code, out, err
 
 
-def expect_problem(capsys, path: Path, at: tuple[str, int], field: str, *words: str, nth: int = 1) -> str:
-    """Validate ``path``: exit 2 and a problem line ``FILE:LINE:COL: field: ...`` holding ``words``.
+def expect_problem(capsys, path: Path, at: tuple[str, int], field: str, *words: str, nth: int = 1,
+                   scenario: str | None = None) -> str:
+    """Validate ``path`` (as ``scenario``'s norms, if given): exit 2 and a problem line ``FILE:LINE:COL: field: ...`` holding ``words``.
 
     ``at`` is (text, shift): the position is the nth occurrence of the text in the file, plus shift columns.
     """
-    code, out, err = validate(capsys, path)
+    code, out, err = validate(capsys, path, scenario=scenario)
     assert code == 2, err
     assert out == ""
     needle, shift = at
@@ -204,23 +136,26 @@ def test_shipped_files_validate(capsys, monkeypatch):
     assert (code, err) == (0, "")
     assert out.splitlines() == [
         "norms/cocktail_party.yaml: 2 norms (serve_guest obligation, do_not_disturb prohibition)",
+        "norms/hospital_ward.yaml: 4 norms (answer_call obligation, let_sleep prohibition, keep_exit_clear prohibition, "
+        "stay_out_of_pharmacy prohibition)",
         "norms/marathon.yaml: 2 norms (supply_runner obligation, do_not_interrupt prohibition)",
-        "scenarios/cocktail_party.yaml: scenario cocktail_party, world cocktail_party, 2 guest, 5 reward functions",
-        "scenarios/marathon.yaml: scenario marathon, world marathon, 5 supply_location, 11 reward functions",
+        "scenarios/cocktail_party.yaml: scenario cocktail_party, 2 guests, 5 reward functions",
+        "scenarios/hospital_ward.yaml: scenario hospital_ward, 3 patients, 1 fire_exit, 9 reward functions",
+        "scenarios/marathon.yaml: scenario marathon, 5 supply_locations, 1 runner, 11 reward functions",
     ]
 
 
 def test_shipped_scenario_contents():
     party = load_scenario("cocktail_party")
     assert party.grid.width == 15 and party.robot.start == (4, 0) and party.domain.goal == ((14, 14),)
-    assert party.humans_config.guest.want_duration == 40
+    assert party.params["want_duration"] == 40 and party.entities["guest"].context_fields == ("wants",)
     assert party.norms_path == (SCENARIOS / "../norms/cocktail_party.yaml").resolve()
     norm_set = party.load_norms()
     assert norm_set.ids == ("serve_guest", "do_not_disturb")
     assert [n.sign for n in norm_set.norms] == [1, -1]
     marathon = load_scenario(SCENARIOS / "marathon.yaml")
-    assert marathon.humans_config.runner.speed == 1.1
-    assert len(marathon.entities["supply_location"]) == 5
+    assert marathon.params["speed"] == 1.1 and marathon.entities["runner"].single
+    assert len(marathon.entities["supply_location"].cells) == 5
 
 
 def test_compiled_expressions_point_into_the_norm_file():
@@ -271,19 +206,19 @@ def test_override_objects():
 
 
 def test_dotted_and_string_overrides():
-    scenario = load_scenario("cocktail_party", {"humans.guest.want_duration": 25, "gamma": "0.9", "domain.goal": "[[3, 3]]"})
-    assert scenario.humans_config.guest.want_duration == 25
+    scenario = load_scenario("cocktail_party", {"params.want_duration": 25, "gamma": "0.9", "domain.goal": "[[3, 3]]"})
+    assert scenario.params["want_duration"] == 25
     assert scenario.gamma == 0.9 and scenario.domain.goal == ((3, 3),)
     assert "want_duration: 25" in scenario.resolved_yaml()
-    assert scenario.overrides["humans.guest.want_duration"] == 25
+    assert scenario.overrides["params.want_duration"] == 25
     assert load_scenario(scenario.source_path, scenario.overrides) == scenario
-    assert load_scenario("cocktail_party").humans["guest"]["want_duration"] == 40
+    assert load_scenario("cocktail_party").params["want_duration"] == 40
 
 
 def test_override_of_a_missing_key():
     with pytest.raises(OntologyError) as caught:
-        load_scenario("cocktail_party", {"humans.guest.want_durration": 4})
-    assert str(caught.value).startswith("<override>: --set humans.guest.want_durration: ")
+        load_scenario("cocktail_party", {"params.want_durration": 4})
+    assert str(caught.value).startswith("<override>: --set params.want_durration: ")
     assert "did you mean 'want_duration'?" in str(caught.value)
 
 
@@ -309,7 +244,7 @@ def test_scenario_name_prefers_the_current_folder(tmp_path, monkeypatch):
     (tmp_path / "scenarios").mkdir()
     write(tmp_path / "scenarios", "cocktail_party.yaml", TOY_SCENARIO.replace("toy_norms.yaml", "../toy_norms.yaml"))
     monkeypatch.chdir(tmp_path)
-    assert load_scenario("cocktail_party").world == "toy"
+    assert load_scenario("cocktail_party").name == "toy"
 
 
 # --- broken files: one test per kind ---------------------------------------------
@@ -380,31 +315,39 @@ def test_cel_syntax_error_column(tmp_path, capsys):
 
 def test_cel_undefined_name(tmp_path, capsys):
     path = write(tmp_path, "n.yaml", GOOD_NORMS.replace("activation: self.wants", "activation: self.wants && party_started"))
-    expect_problem(capsys, path, ("party_started", 0), "norms[0].activation", "unknown name 'party_started'", "known:")
+    expect_problem(capsys, path, ("party_started", 0), "norms[0].activation", "unknown name 'party_started'", "known:",
+                   scenario="cocktail_party")
 
 
 def test_cel_misspelt_field(tmp_path, capsys):
     path = write(tmp_path, "n.yaml", GOOD_NORMS.replace("activation: self.wants", "activation: self.wantz"))
-    expect_problem(capsys, path, ("self.wantz", 0), "norms[0].activation", "unknown field 'self.wantz'", "fields of self:", "'self.wants'")
+    expect_problem(capsys, path, ("self.wantz", 0), "norms[0].activation", "unknown field 'self.wantz'", "fields of self:", "'self.wants'",
+                   scenario="cocktail_party")
 
 
 def test_comprehension_variables_are_not_names():
-    vocabulary = Vocabulary({"guest": {"wants": bool}}, {"guests": {"count": int}})
-    compiled = compile_expression("[1, 2].exists(g, g > 1) && [3].all(h, h == 3)", allowed=vocabulary, kind="guest")
-    assert compiled.evaluate({}) is True
+    vocabulary = Vocabulary({"guest": {"wants": bool, "index": int}}, {}, lists=("guest",))
+    compiled = compile_expression("guest.exists(g, g.wants) && guest.all(h, h.index >= 0)", allowed=vocabulary, kind="guest")
+    guests = [{"wants": True, "index": 0}, {"wants": False, "index": 1}]
+    assert compiled.evaluate({"guest": guests}) is True
+    assert compiled({"guest": {"wants": np.array([True, False]), "index": np.array([0, 1])}}) is True
 
 
 def test_static_expressions_see_only_the_robot_cell(tmp_path, capsys):
     path = write(tmp_path, "n.yaml", GOOD_NORMS.replace("target: robot.x == self.x", "target: self.wants && t > 0"))
-    expect_problem(capsys, path, ("self.wants && t", 0), "norms[0].target", "`target` may only use robot and self.x/self.y/self.index")
-    expect_problem(capsys, path, ("t > 0", 0), "norms[0].target", "evaluated once per robot cell")
+    expect_problem(capsys, path, ("self.wants && t", 0), "norms[0].target", "`target` may only use robot, self.x/self.y/self.index",
+                   scenario="cocktail_party")
+    expect_problem(capsys, path, ("t > 0", 0), "norms[0].target", "evaluated once per robot cell", scenario="cocktail_party")
 
 
 def test_cel_type_errors_at_load_time(tmp_path, capsys):
     path = write(tmp_path, "n.yaml", GOOD_NORMS.replace("activation: self.wants", "activation: self.x + 2.5 > 1"))
-    expect_problem(capsys, path, ("self.x + 2.5", 0), "norms[0].activation", "type error")
+    expect_problem(capsys, path, ("+ 2.5", 0), "norms[0].activation", "never mixes int and double", scenario="cocktail_party")
     path = write(tmp_path, "m.yaml", GOOD_NORMS.replace("activation: self.wants", "activation: self.x"))
-    expect_problem(capsys, path, ("activation: self.x", 12), "norms[0].activation", "must give bool, but gives int")
+    expect_problem(capsys, path, ("activation: self.x", 12), "norms[0].activation", "must give bool, but gives int",
+                   scenario="cocktail_party")
+    path = write(tmp_path, "k.yaml", GOOD_NORMS.replace("activation: self.wants", "activation: \"self['wnats']\""))
+    expect_problem(capsys, path, ("'wnats'", 0), "norms[0].activation", "unknown field", "did you mean", scenario="cocktail_party")
 
 
 def test_for_each_the_scenario_lacks(tmp_path, capsys):
@@ -451,19 +394,21 @@ def test_big_file_is_refused_unread(tmp_path, capsys, monkeypatch):
 
 def test_cell_outside_the_grid(tmp_path, capsys):
     write(tmp_path, "toy_norms.yaml", TOY_NORMS)
-    scenario = write(tmp_path, "toy.yaml", TOY_SCENARIO.replace("box: [[1, 1], [2, 2]]", "box: [[1, 1], [2, 7]]"))
-    expect_problem(capsys, scenario, ("[2, 7]", 0), "entities.box[1]", "cell (2, 7) is outside the 4 x 3 grid")
+    scenario = write(tmp_path, "toy.yaml", TOY_SCENARIO.replace("cells: [[1, 1], [2, 2]]", "cells: [[1, 1], [2, 7]]"))
+    expect_problem(capsys, scenario, ("[2, 7]", 0), "entities.box.cells[1]", "cell (2, 7) is outside the 4 x 3 grid")
 
 
-def test_unknown_world(tmp_path, capsys):
-    scenario = write(tmp_path, "toy.yaml", TOY_SCENARIO.replace("world: toy", "world: toys"))
-    expect_problem(capsys, scenario, ("world", 0), "world", "unknown world 'toys'", "did you mean 'toy'?")
-
-
-def test_bad_humans_settings(tmp_path, capsys):
+def test_unknown_behaviour(tmp_path, capsys):
     write(tmp_path, "toy_norms.yaml", TOY_NORMS)
-    scenario = write(tmp_path, "toy.yaml", TOY_SCENARIO.replace("patience: 3", "patiense: 3"))
-    expect_problem(capsys, scenario, ("patiense", 0), "humans.keeper.patiense", "did you mean 'patience'?")
+    scenario = write(tmp_path, "toy.yaml", TOY_SCENARIO.replace("    status:\n", "    behaviour: marathon_runer\n    status:\n"))
+    expect_problem(capsys, scenario, ("behaviour", 0), "entities.box.behaviour", "unknown behaviour 'marathon_runer'",
+                   "did you mean 'marathon_runner'?")
+
+
+def test_bad_kind_settings(tmp_path, capsys):
+    write(tmp_path, "toy_norms.yaml", TOY_NORMS)
+    scenario = write(tmp_path, "toy.yaml", TOY_SCENARIO.replace("    status:\n", "    statuss: {}\n    status:\n"))
+    expect_problem(capsys, scenario, ("statuss", 0), "entities.box.statuss", "did you mean 'status'?")
 
 
 def test_not_a_norm_file_or_scenario(tmp_path, capsys):
@@ -483,7 +428,7 @@ def test_folder_of_toy_files(tmp_path, capsys):
     summaries, problems = validate_paths([str(tmp_path)])
     assert problems == []
     assert summaries == [
-        f"{tmp_path / 'toy.yaml'}: scenario toy, world toy, 1 box, 2 reward functions",
+        f"{tmp_path / 'toy.yaml'}: scenario toy, 1 box, 2 reward functions",
         f"{tmp_path / 'toy_norms.yaml'}: 1 norm (open_box permission)",
     ]
 

@@ -36,7 +36,7 @@ from normsim.worlds import ROBOT, make_env, make_world, scripted_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 OVERRIDES = {"grid.width": "8", "grid.height": "8", "domain.goal": "[[7, 7]]", "robot.start": "[3, 0]",
-             "entities.guest": "[[1, 5], [6, 2], [1, 2], [5, 6]]", "horizon": "60", "humans.guest.want_duration": "20"}
+             "entities.guest.cells": "[[1, 5], [6, 2], [1, 2], [5, 6]]", "horizon": "60", "params.want_duration": "20"}
 SMALL = ["--objects", "2"] + [arg for key, value in OVERRIDES.items() for arg in ("--set", f"{key}={value}")]
 COUNTS = ("activated", "fulfilled", "violated")
 

@@ -8,7 +8,8 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, ren
 import normsim
 from normsim.worlds import make_aec_env, make_env, make_world
 
-CASES = [(name, n) for name in ("cocktail_party", "marathon") for n in (1, 2, 5)]
+SCENARIOS = ("cocktail_party", "marathon", "hospital_ward")
+CASES = [(name, n) for name in SCENARIOS for n in (1, 2, 5)]
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +32,7 @@ def test_aec_api(worlds, case):
     api_test(make_aec_env(worlds[case]), num_cycles=100)
 
 
-@pytest.mark.parametrize("name", ["cocktail_party", "marathon"])
+@pytest.mark.parametrize("name", SCENARIOS)
 def test_render(worlds, name):
     world = worlds[(name, 2)]
     render_test(lambda render_mode=None: make_aec_env(world, render_mode=render_mode))
@@ -46,6 +47,7 @@ def test_agents_and_context():
     assert tuple(robot["observation"][:2]) == (4, 0)
     assert robot["action_mask"].tolist() == [1, 1, 1, 0, 1]  # right, left, up, (down off the grid), stay
     assert make_env("marathon").possible_agents == ["robot", "runner"]
+    assert make_env("hospital_ward", objects=2).possible_agents == ["robot", "patient_0", "patient_1"]
 
 
 def test_a_masked_move_leaves_the_robot_in_place():
@@ -87,19 +89,22 @@ def test_marathon_features_follow_the_paper():
 
 
 def test_many_objects_get_distinct_cells():
-    for name, n in (("cocktail_party", 20), ("marathon", 20)):
-        cells = make_world(name, objects=n).entity_cells
-        assert len({tuple(c) for c in cells.tolist()}) == n
+    for name, n in (("cocktail_party", 20), ("marathon", 20), ("hospital_ward", 20)):
+        world = make_world(name, objects=n)
+        cells = world.fixed_cells
+        assert len({tuple(c) for c in cells.tolist()}) == len(cells) >= n
 
 
 def test_guests_follow_their_schedule():
-    env = make_env("cocktail_party", objects=2, **{"humans.guest.want_duration": 5})
+    env = make_env("cocktail_party", objects=2, **{"params.want_duration": 5})
     env.reset(seed=1)
-    starts = env.want_start.copy()
+    guests = env.status["guest"]
+    starts = guests["want_start"].copy()
     seen = []
     while env.agents and env.t < 40:
-        seen.append(env.wants.copy())
-        env.step({"robot": 4, "guest_0": int(env.human_observation("guest_0")[0]), "guest_1": int(env.human_observation("guest_1")[0])})
+        seen.append(guests["wants"].copy())
+        env.step({"robot": 4, **{a: env.scripted_action(a) for a in ("guest_0", "guest_1")}})
+        guests = env.status["guest"]
     seen = np.array(seen)
     for i in range(2):
         assert seen[:, i].sum() == 5 and seen[starts[i], i] and not seen[starts[i] + 5, i]

@@ -30,7 +30,7 @@ and read the verdicts::
     observations, _ = env.reset(seed=0)
     while env.agents:
         actions = {"robot": my_policy(observations["robot"])}         # e.g. model.predict(...)
-        actions |= {a: int(observations[a][0] > 0.5) for a in env.agents[1:]}  # scripted guests
+        actions |= {a: env.unwrapped.scripted_action(a) for a in env.agents[1:]}  # scripted guests
         observations, _, _, _, infos = env.step(actions)
         for event in infos["robot"]["norms"]["events"]:
             ...                                                       # log, count, assert
@@ -97,7 +97,7 @@ def _judge_world(world: World, norms: str | os.PathLike | World | None) -> World
     if norms is None:
         return world
     judge = norms if isinstance(norms, World) else make_world(world.scenario, norms=str(Path(norms).resolve()))
-    if judge.scenario.world != world.scenario.world or not np.array_equal(judge.entity_cells, world.entity_cells):
+    if judge.scenario.name != world.scenario.name or not np.array_equal(judge.entity_cells, world.entity_cells):
         raise ValueError("the judging norms must belong to the same world and entities as the env")
     return judge
 

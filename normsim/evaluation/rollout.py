@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Mapping, Protocol
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from normsim.demos import Demonstrations
+from normsim.evaluation.metrics import judge, score
 from normsim.expert import NormExpert, NormMonitor
 from normsim.worlds import ROBOT, NormEnv, World, make_env, scripted_policy
 
@@ -49,8 +50,8 @@ class RandomPolicy:
 
 @dataclass
 class RolloutResult:
-    outcomes: dict[str, np.ndarray]  # per-episode, per-entity scores, [E, N]
-    metrics: dict[str, float]  # the world's help and avoid-failure rates
+    outcomes: dict[str, np.ndarray]  # per-episode, per-instance norm counts (periods, fulfilled, violated), [E, K]
+    metrics: dict[str, float]  # the scenario's declared metrics (help and avoid-failure rates)
     norms: dict[str, dict]  # the compliance report, keyed by norm id
     lengths: np.ndarray  # [E] steps
     demos: Demonstrations | None = None
@@ -58,9 +59,6 @@ class RolloutResult:
 
     def summary(self) -> dict[str, Any]:
         return {**self.metrics, "episodes": len(self.lengths), "mean_length": float(self.lengths.mean()), "norms": self.norms}
-
-
-PolicyFactory = Callable[[World], AgentPolicy]
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -85,6 +83,8 @@ def rollout(
     for agent in env.possible_agents[1:]:
         policies[agent] = (humans or {}).get(agent) or scripted_policy(env, agent)
     monitor = NormMonitor(world)
+    referee = judge(world)  # the metrics' norms: the scenario's own, even when the robot follows another file
+    judging = monitor if referee is world else NormMonitor(referee)
     outcomes: list[dict[str, np.ndarray]] = []
     lengths, frames = [], []
     steps: dict[str, list] = {"states": [], "contexts": [], "actions": []}
@@ -94,11 +94,14 @@ def rollout(
         for i, (agent, policy) in enumerate(policies.items()):
             policy.reset(env, agent, np.random.default_rng([s, i]))
         monitor.reset()
+        judging.reset()
         length = 0
         while env.agents:
             if e < render_episodes:
                 frames.append(env.render())
             monitor.observe(env)
+            if judging is not monitor:
+                judging.observe(env)
             actions = {agent: policies[agent].act(observations[agent]) for agent in env.agents}
             if record:
                 steps["states"].append(env.state_index)
@@ -106,11 +109,15 @@ def rollout(
                 steps["actions"].append(actions[ROBOT])
             observations, *_ = env.step(actions)
             monitor.judge(env.state_index)
+            if judging is not monitor:
+                judging.judge(env.state_index)
             length += 1
         if e < render_episodes:
             frames.append(env.render())
         monitor.finish()
-        outcomes.append(env.outcome())
+        if judging is not monitor:
+            judging.finish()
+        outcomes.append(judging.episode_counts())
         lengths.append(length)
     stacked = {key: np.stack([o[key] for o in outcomes]) for key in outcomes[0]} if outcomes else {}
     demos = None
@@ -124,4 +131,4 @@ def rollout(
             scenario=world.scenario.resolved_yaml(),
             seed=seed,
         )
-    return RolloutResult(stacked, world.score(stacked), monitor.report(), np.asarray(lengths), demos, frames)
+    return RolloutResult(stacked, score(referee, stacked), monitor.report(), np.asarray(lengths), demos, frames)

@@ -85,7 +85,7 @@ def time_learner(world, demos, name: str, timed: int, budget: float, hyperparame
             break
         if len(samples) >= 2 and sum(samples) > 3 * budget:  # clearly over budget: enough
             break
-    row: dict[str, Any] = {"objects": world.n_entities, "seconds": statistics.fmean(timed_samples),
+    row: dict[str, Any] = {"objects": world.scenario.objects, "seconds": statistics.fmean(timed_samples),
                            "median_seconds": statistics.median(timed_samples), "iterations_timed": len(timed_samples),
                            "setup_seconds": setup, "first_seconds": first, "stopped": None}
     aug = getattr(learner, "aug", None)

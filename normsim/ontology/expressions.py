@@ -1,7 +1,9 @@
-"""CEL expressions of norm and scenario files, checked at load time against a world's vocabulary.
+"""CEL expressions of norm and scenario files, checked at load time against a scenario's vocabulary.
 
-A world says which names an expression may use (its ``Vocabulary``) and registers
-itself with ``register_world``; the ontology imports no world code.
+A scenario's entity declarations say which names an expression may use (its
+``Vocabulary``); every expression is compiled twice: by the ``cel`` package (the
+language's own syntax check) and by ``normsim.ontology.vector`` (strict types, and
+the vectorised form that evaluates it for every entity of a kind at once).
 """
 from __future__ import annotations
 
@@ -12,9 +14,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import cel
-import pydantic
 
 from normsim.errors import ExpressionError
+from normsim.ontology import vector
 from normsim.ontology.yamlio import Pos
 
 FieldTypes = Mapping[str, type]
@@ -22,9 +24,10 @@ FieldTypes = Mapping[str, type]
 ROBOT_FIELDS: FieldTypes = {"x": int, "y": int, "at_goal": bool}
 SELF_FIELDS: FieldTypes = {"x": int, "y": int, "index": int, "distance": float}
 STATIC_SELF_FIELDS = ("x", "y", "index")
-STATIC_NAMES = ("robot", "self")
+STATIC_NAMES = ("robot", "self", "params", "N")
 
-_CEL_TYPE = {bool: "bool", int: "int", float: "double"}
+_CEL_TYPE = {bool: "bool", int: "int", float: "double", str: "string"}
+_VECTOR_TYPE = {bool: vector.BOOL, int: vector.INT, float: vector.DOUBLE, str: vector.STRING}
 _MACRO_VARIABLE = re.compile(r"\.\s*(?:exists_one|exists|all|map|filter)\s*\(\s*([A-Za-z_]\w*)\s*,")
 _MEMBER = re.compile(r"(?<![\w.])([A-Za-z_]\w*)\s*\.\s*([A-Za-z_]\w*)")
 _STRING = re.compile(r""""(?:[^"\\\n]|\\.)*"|'(?:[^'\\\n]|\\.)*'""")
@@ -33,30 +36,21 @@ _SYNTAX = re.compile(r"ERROR: <input>:(\d+):(\d+): (.+)")
 
 @dataclass(frozen=True)
 class Vocabulary:
-    """The names a world's expressions may use, beyond the base ``robot``, ``self`` and ``t``.
+    """The names a scenario's expressions may use, beyond the base ``robot``, ``t`` and ``N``.
 
     ``entity_fields`` gives each entity kind's fields (``self.<field>`` when a norm
     binds to that kind); ``globals`` gives further names, either an object with
-    fields (``runner`` -> {x: float, ...}) or a plain value (``t`` -> int).
+    fields (``params``, a single entity such as ``runner``) or a plain value;
+    ``lists`` names the kinds that dynamic expressions see as lists (``guest.exists(g, g.wants)``).
     """
 
     entity_fields: Mapping[str, FieldTypes] = field(default_factory=dict)
     globals: Mapping[str, FieldTypes | type] = field(default_factory=dict)
-
-    def merge(self, other: Vocabulary) -> Vocabulary:
-        """The union of two vocabularies: for checking a norm file no scenario names."""
-        kinds = {k: dict(v) for k, v in self.entity_fields.items()}
-        for kind, fields in other.entity_fields.items():
-            kinds.setdefault(kind, {}).update(fields)
-        names: dict[str, Any] = dict(self.globals)
-        for name, value in other.globals.items():
-            mine = names.get(name)
-            names[name] = {**mine, **value} if isinstance(mine, Mapping) and isinstance(value, Mapping) else value
-        return Vocabulary(kinds, names)
+    lists: tuple[str, ...] = ()
 
     def names(self, kind: str | None, static: bool) -> dict[str, FieldTypes | type]:
-        """Every name an expression may use, with its fields (or its type)."""
-        available: dict[str, FieldTypes | type] = {"robot": ROBOT_FIELDS, "t": int, **self.globals}
+        """Every name an expression may use, with its fields (or its type); lists excluded."""
+        available: dict[str, FieldTypes | type] = {"robot": ROBOT_FIELDS, "t": int, "N": int, **self.globals}
         if kind is not None:
             available["self"] = {**SELF_FIELDS, **self.entity_fields.get(kind, {})}
         if static:
@@ -65,31 +59,20 @@ class Vocabulary:
                 available["self"] = {f: SELF_FIELDS[f] for f in STATIC_SELF_FIELDS}
         return available
 
-
-@dataclass(frozen=True)
-class WorldSchema:
-    """What the ontology needs to know of a world to check a scenario and its norms."""
-
-    vocabulary: Vocabulary
-    humans: type[pydantic.BaseModel] | None
-    entity_kinds: tuple[str, ...]
-    actions: tuple[str, ...] | None = None  # the action names the world can simulate (None: unchecked)
-
-
-WORLDS: dict[str, WorldSchema] = {}
+    def vector_types(self, kind: str | None, static: bool, extra: Mapping[str, FieldTypes | type] | None = None) -> dict[str, Any]:
+        """The same names as ``normsim.ontology.vector`` types, with the kinds' lists for dynamic expressions."""
+        available = {**self.names(kind, static), **(extra or {})}
+        types: dict[str, Any] = {name: _vector_type(spec) for name, spec in available.items()}
+        if not static:
+            for name in self.lists:
+                types.setdefault(name, vector.ListOf(_vector_type(dict(self.entity_fields[name]))))
+        return types
 
 
-def register_world(name: str, schema: WorldSchema) -> None:
-    """Make a world known to the ontology; registering a name again replaces it."""
-    WORLDS[name] = schema
-
-
-def registered_vocabulary() -> Vocabulary | None:
-    """The union of every registered world's vocabulary, or None when no world is registered."""
-    merged: Vocabulary | None = None
-    for schema in WORLDS.values():
-        merged = schema.vocabulary if merged is None else merged.merge(schema.vocabulary)
-    return merged
+def _vector_type(spec: FieldTypes | type) -> Any:
+    if isinstance(spec, Mapping):
+        return vector.Object({name: _VECTOR_TYPE[kind] for name, kind in spec.items()})
+    return _VECTOR_TYPE[spec]
 
 
 @dataclass(frozen=True)
@@ -102,24 +85,41 @@ class CompiledExpression:
     line: int | None = None
     col: int | None = None
     field: str | None = None
+    vector: vector.VectorExpression | None = None  # the typed, vectorised form (with a vocabulary)
+    types: Mapping[str, Any] | None = None  # the names it was compiled against
 
     def evaluate(self, env: dict[str, Any] | cel.Context) -> Any:
-        """The expression's value in ``env`` (names to values; objects as dicts)."""
+        """The expression's value in ``env`` (names to values; objects as dicts), by the ``cel`` package."""
         try:
             return self.program.execute(env)
         except Exception as exc:  # the CEL core raises assorted types for runtime faults
             raise self.error(f"evaluation failed: {exc}") from exc
 
+    def __call__(self, env: Mapping[str, Any], rows: int | None = None) -> Any:
+        """The vectorised value: one per row when ``env`` holds arrays of ``rows`` entities."""
+        if self.vector is None:
+            raise self.error("compiled without a vocabulary: no vectorised form")
+        try:
+            return self.vector(env, rows)
+        except vector.ExprError as exc:
+            raise self.error(f"evaluation failed: {exc.message}") from None
+
+    @property
+    def names(self) -> frozenset[str]:
+        return self.vector.names if self.vector is not None else frozenset(self.program.variables())
+
     def error(self, message: str) -> ExpressionError:
         """An error about this expression's value, at its position in its file."""
         return ExpressionError(message, file=self.file, line=self.line, col=self.col, field=self.field)
 
-    def __reduce__(self):  # a cel.Program does not pickle: compile again on the other side
-        return (_recompile, (self.source, self.file, self.line, self.col, self.field))
+    def __reduce__(self):  # neither form pickles: compile again on the other side
+        return (_recompile, (self.source, self.file, self.line, self.col, self.field, self.types))
 
 
-def _recompile(source: str, file: str | None, line: int | None, col: int | None, field: str | None) -> CompiledExpression:
-    return CompiledExpression(source, cel.compile(source), file, line, col, field)
+def _recompile(source: str, file: str | None, line: int | None, col: int | None, field: str | None,
+               types: Mapping[str, Any] | None = None) -> CompiledExpression:
+    typed = vector.compile_vector(source, types) if types is not None else None
+    return CompiledExpression(source, cel.compile(source), file, line, col, field, typed, types)
 
 
 class _Locator:
@@ -145,27 +145,41 @@ def compile_expression(
     kind: str | None = None,
     pos: Pos | None = None,
     returns: tuple[type, ...] | None = None,
+    extra: Mapping[str, FieldTypes | type] | None = None,
 ) -> CompiledExpression:
     """Compile ``source`` and check it against ``allowed`` (syntax only when None).
 
     ``kind`` is the entity kind ``self`` binds to (no ``self`` when None); ``static``
-    expressions see only the robot and ``self``'s place; ``returns`` lists the Python
-    types a trial evaluation may give. ``pos`` (from the YAML loader) places errors
-    inside multi-line or quoted scalars; otherwise ``line``/``col`` is where ``source`` starts.
+    expressions see only the robot, ``self``'s place, ``params`` and ``N``; ``extra`` adds
+    names (``action`` in a rule); ``returns`` lists the Python types the value may have.
+    ``pos`` (from the YAML loader) places errors inside multi-line or quoted scalars;
+    otherwise ``line``/``col`` is where ``source`` starts.
     """
     if pos is None and line is not None:
         pos = Pos(line, col or 1, ((0, line, col or 1),))
     where = _Locator(file, pos, field)
     program = _compile(source, where)
     start_line, start_col = pos.at(0) if pos else (None, None)
-    compiled = CompiledExpression(source, program, file, start_line, start_col, field)
-    if allowed is not None:
-        available = allowed.names(kind, static)
-        problems = _check_names(program, source, available, allowed.names(kind, False), static, where)
-        if problems:
-            raise ExpressionError("unknown names", problems=problems)
-        _trial(compiled, available, returns, where)
-    return compiled
+    if allowed is None:
+        return CompiledExpression(source, program, file, start_line, start_col, field)
+    available = {**allowed.names(kind, static), **(extra or {})}
+    everything = {**allowed.names(kind, False), **(extra or {})}
+    problems = _check_names(program, source, available, everything, static, set(allowed.lists), where)
+    if problems:
+        raise ExpressionError("unknown names", problems=problems)
+    types = allowed.vector_types(kind, static, extra)
+    try:
+        typed = vector.compile_vector(source, types)
+    except vector.ExprError as exc:
+        raise where.error(exc.offset, exc.message) from None
+    if returns is not None and _python_type(typed.type) not in returns:
+        wanted = " or ".join(_CEL_TYPE.get(t, t.__name__) for t in returns)
+        raise where.error(0, f"must give {wanted}, but gives {typed.type}")
+    return CompiledExpression(source, program, file, start_line, start_col, field, typed, types)
+
+
+def _python_type(kind: Any) -> type:
+    return next(python for python, typed in _VECTOR_TYPE.items() if typed == kind)
 
 
 def _compile(source: str, where: _Locator) -> cel.Program:
@@ -186,15 +200,16 @@ def _check_names(
     available: Mapping[str, FieldTypes | type],
     everything: Mapping[str, FieldTypes | type],
     static: bool,
+    lists: set[str],
     where: _Locator,
 ) -> list[ExpressionError]:
-    """Names and ``object.field`` uses that the vocabulary does not have."""
+    """Names and ``object.field`` uses that the vocabulary does not have (lists: the vector compiler checks them)."""
     # String literals are blanked (same length) so their text is not taken for names.
     code = _STRING.sub(lambda m: " " * len(m[0]), source)
     bound = set(_MACRO_VARIABLE.findall(code))
     problems = []
     for name in sorted(set(program.variables()) - bound):
-        if name not in available:
+        if name not in available and (static or name not in lists):
             problems.append(where.error(_find_name(code, name), _unknown_name(name, everything, static, where.field)))
     for found in _MEMBER.finditer(code):
         name, member = found[1], found[2]
@@ -212,11 +227,11 @@ def _find_name(code: str, name: str) -> int:
 
 def _static_message(field: str | None) -> str:
     short = (field or "expression").rsplit(".", 1)[-1]
-    return f"`{short}` may only use robot and self.x/self.y/self.index: it is evaluated once per robot cell"
+    return f"`{short}` may only use robot, self.x/self.y/self.index, params and N: it is evaluated once per robot cell"
 
 
 def _unknown_name(name: str, everything: Mapping[str, Any], static: bool, field: str | None) -> str:
-    if static and name in everything:
+    if static and (name in everything):
         return _static_message(field)
     if name == "self" and "self" not in everything:
         return "unknown name 'self': it is bound only with for_each"
@@ -236,34 +251,3 @@ def hint(word: str, choices: Iterable[str]) -> str:
     """`` (did you mean 'x'?)`` for a near miss, else nothing."""
     close = difflib.get_close_matches(word, list(choices), n=1)
     return f" (did you mean '{close[0]}'?)" if close else ""
-
-
-def _sample(available: Mapping[str, FieldTypes | type], truth: bool) -> dict[str, Any]:
-    """A made-up environment of the right types, for a trial evaluation."""
-    def value(kind: type) -> Any:
-        return kind(truth) if kind in (bool, int, float) else None
-    return {
-        name: {f: value(t) for f, t in spec.items()} if isinstance(spec, Mapping) else value(spec)
-        for name, spec in available.items()
-    }
-
-
-def _trial(compiled: CompiledExpression, available: Mapping[str, Any], returns: tuple[type, ...] | None, where: _Locator) -> None:
-    """Evaluate on sample states so that type errors show at load time (best effort)."""
-    for truth in (False, True):
-        try:
-            result = compiled.program.execute(_sample(available, truth))
-        except TypeError as exc:
-            advice = "CEL never mixes int and double: write 1.0, or double(x)"
-            raise where.error(0, f"type error: {_first_sentence(str(exc))} ({advice})") from None
-        except Exception:  # e.g. a division by the sample's zero: not a load-time fault
-            continue
-        if returns is not None and not isinstance(result, returns):
-            wanted = " or ".join(_CEL_TYPE.get(t, t.__name__) for t in returns)
-            got = _CEL_TYPE.get(type(result), type(result).__name__)
-            raise where.error(0, f"must give {wanted}, but gives {got}")
-
-
-def _first_sentence(text: str) -> str:
-    head, dot, _ = text.partition(". ")
-    return head + dot.strip()

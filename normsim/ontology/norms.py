@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal, Union, get_args, get_origin
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from normsim.errors import NormsimError, OntologyError
-from normsim.ontology.expressions import WORLDS, CompiledExpression, Vocabulary, compile_expression, hint, registered_vocabulary
+from normsim.ontology.expressions import CompiledExpression, Vocabulary, compile_expression, hint
 from normsim.ontology.yamlio import NodePath, PositionMap, YamlDoc, load_yaml
 
 Modality = Literal["obligation", "prohibition", "permission"]
@@ -61,12 +61,15 @@ def field_name(path: Iterable[str | int]) -> str:
 
 
 class Norm(FrozenModel):
-    """One norm; ``for_each`` binds it to every entity of a kind (one instance, one reward function each)."""
+    """One norm; ``for_each`` binds it to every entity of a kind (one instance, one reward function each).
+
+    Without ``for_each`` a norm is one global instance and its expressions have no ``self``.
+    """
 
     id: str
     description: str
     modality: Modality
-    for_each: str
+    for_each: str | None = None
     applies: str = "true"
     target: str
     activation: str
@@ -226,9 +229,8 @@ def load_norms(
 ) -> NormSet:
     """Load and check a norm file.
 
-    Expressions are checked against ``vocabulary`` and ``for_each`` against
-    ``entity_kinds``; without a vocabulary, against every registered world together
-    (names go unchecked when none is registered).
+    Expressions are checked against ``vocabulary`` (a scenario's) and ``for_each`` against
+    ``entity_kinds``; without a vocabulary only their syntax is checked.
     """
     return norms_from_doc(load_yaml(path), vocabulary, entity_kinds)
 
@@ -244,11 +246,7 @@ def norms_from_doc(doc: YamlDoc, vocabulary: Vocabulary | None = None, entity_ki
         norm_set = NormSet.model_validate(doc.data)
     except ValidationError as exc:
         raise OntologyError("invalid norm file", problems=validation_problems(exc, NormSet, locate)) from None
-    if vocabulary is None:
-        vocabulary = registered_vocabulary()
-        if entity_kinds is None and WORLDS:
-            entity_kinds = {kind for schema in WORLDS.values() for kind in schema.entity_kinds}
-    elif entity_kinds is None:
+    if vocabulary is not None and entity_kinds is None:
         entity_kinds = set(vocabulary.entity_fields)
     norm_set._source, norm_set._file = Path(doc.file).resolve(), doc.file
     norm_set._positions, norm_set._vocabulary = doc.positions, vocabulary
@@ -262,7 +260,7 @@ def _check_norms(norm_set: NormSet, entity_kinds: Collection[str] | None, locate
     """Unknown ``for_each`` kinds and bad expressions; compiles (and caches) every expression."""
     problems: list[NormsimError] = []
     for index, norm in enumerate(norm_set.norms):
-        known_kind = entity_kinds is None or norm.for_each in entity_kinds
+        known_kind = entity_kinds is None or norm.for_each is None or norm.for_each in entity_kinds
         if not known_kind:
             kinds = ", ".join(sorted(entity_kinds)) or "none"
             message = f"'{norm.for_each}' is not an entity kind here (kinds: {kinds}){hint(norm.for_each, entity_kinds)}"

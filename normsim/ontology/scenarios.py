@@ -1,25 +1,39 @@
-"""Scenario files: the model, name lookup, ``--set`` overrides, and the world-specific checks."""
+"""Scenario files: the model, name lookup, ``--set`` overrides, and the checks of the whole declaration."""
 from __future__ import annotations
 
 import copy
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Any
 
-import pydantic
 from pydantic import Field, PrivateAttr, ValidationError, model_validator
 
 from normsim.errors import NormsimError, OntologyError
-from normsim.ontology.expressions import WORLDS, CompiledExpression, Vocabulary, WorldSchema, compile_expression
-from normsim.ontology.expressions import hint
+from normsim.ontology.entities import Bernoulli, EntityKind, Metric, Uniform, UniformInt
+from normsim.ontology.expressions import CompiledExpression, FieldTypes, Vocabulary, compile_expression, hint
 from normsim.ontology.norms import FrozenModel, Located, NormSet, field_name, load_norms, validation_problems
 from normsim.ontology.yamlio import NodePath, Pos, PositionMap, YamlDoc, dump_yaml, load_yaml, parse_yaml
 
 # normsim/ontology/scenarios.py -> the repository root (the same as Path(normsim.__file__).parents[1]).
 REPO_ROOT = Path(__file__).resolve().parents[2]
 OVERRIDE = "<override>"
+BEHAVIOURS = "normsim.behaviours"  # entry-point group of Python behaviours of human kinds
 _FEATURE_RESULTS = (bool, int, float)
+_RESERVED = ("robot", "self", "t", "N", "params", "action")
+
+# The robot's moves by action name: (dx, dy). A lane is an x column, forward is +y.
+ROBOT_MOVES: dict[str, tuple[int, int]] = {
+    "right": (1, 0),
+    "left": (-1, 0),
+    "up": (0, 1),
+    "down": (0, -1),
+    "stay": (0, 0),
+    "lane_up": (1, 0),
+    "lane_down": (-1, 0),
+    "forward": (0, 1),
+}
 
 Cell = tuple[int, int]
 
@@ -62,10 +76,11 @@ class DemonstrationCounts(FrozenModel):
 
 
 class Scenario(FrozenModel):
-    """A world, its norm file and every setting of one experiment."""
+    """A situation, its norm file and every setting of one experiment."""
 
     name: str
-    world: str
+    description: str = ""
+    engine: str | None = None  # a Python world (entry-point group normsim.worlds); None: the generic engine
     norms: str
     objects: int = Field(ge=1)
     grid: Grid
@@ -76,22 +91,30 @@ class Scenario(FrozenModel):
     beta: float = Field(gt=0, allow_inf_nan=False)
     expert_beta: float = Field(gt=0, allow_inf_nan=False)
     horizon: int = Field(ge=1)
-    entities: dict[str, tuple[Cell, ...]]
-    humans: dict[str, dict[str, Any]]
+    params: dict[str, Annotated[bool | int | float, Field(allow_inf_nan=False)]] = Field(default_factory=dict)
+    entities: dict[str, EntityKind] = Field(min_length=1)
+    metrics: dict[str, Metric] = Field(default_factory=dict)
     reward_features: tuple[RewardFeature, ...] = Field(min_length=1)
     demonstrations: DemonstrationCounts
     _source: Path | None = PrivateAttr(default=None)
     _file: str | None = PrivateAttr(default=None)
     _norm_set: NormSet | None = PrivateAttr(default=None)
-    _humans_config: pydantic.BaseModel | None = PrivateAttr(default=None)
-    _features: dict[int, CompiledExpression] = PrivateAttr(default_factory=dict)
+    _compiled: dict[NodePath, CompiledExpression] = PrivateAttr(default_factory=dict)
     _overrides: dict[str, Any] = PrivateAttr(default_factory=dict)
     _where: _Where | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
         problems = self._outside_cells() + _duplicates(self.actions, ("actions",), "action")
+        for index, action in enumerate(self.actions):
+            if action not in ROBOT_MOVES:
+                problems.append((("actions", index), f"unknown robot action '{action}' (actions: {', '.join(ROBOT_MOVES)}){hint(action, ROBOT_MOVES)}"))
         problems += _duplicates([f.name for f in self.reward_features], ("reward_features",), "feature name", "name")
+        for kind in self.entities:
+            if kind in _RESERVED:
+                problems.append((("entities", kind), f"'{kind}' is a built-in name of expressions: name the kind otherwise"))
+            elif kind in self.params:
+                problems.append((("entities", kind), f"'{kind}' is also a parameter: name one of them otherwise"))
         for index, feature in enumerate(self.reward_features):
             if feature.for_each is not None and feature.for_each not in self.entities:
                 kinds = ", ".join(self.entities) or "none"
@@ -110,13 +133,33 @@ class Scenario(FrozenModel):
     def _outside_cells(self) -> list[tuple[NodePath, str]]:
         cells: list[tuple[NodePath, Cell]] = [(("robot", "start"), self.robot.start)]
         cells += [(("domain", "goal", i), cell) for i, cell in enumerate(self.domain.goal)]
-        cells += [(("entities", kind, i), cell) for kind, group in self.entities.items() for i, cell in enumerate(group)]
+        cells += [(("entities", kind, "cells", i), cell) for kind, spec in self.entities.items() for i, cell in enumerate(spec.cells)]
         width, height = self.grid.width, self.grid.height
         return [
             (path, f"cell ({x}, {y}) is outside the {width} x {height} grid (0 <= x < {width}, 0 <= y < {height})")
             for path, (x, y) in cells
             if not (0 <= x < width and 0 <= y < height)
         ]
+
+    @property
+    def vocabulary(self) -> Vocabulary:
+        """The names this scenario's expressions may use, from its entity declarations."""
+        single = {kind: spec.field_types() for kind, spec in self.entities.items() if spec.single}
+        params: FieldTypes = {name: type(value) for name, value in self.params.items()}
+        return Vocabulary(
+            entity_fields={kind: spec.field_types() for kind, spec in self.entities.items()},
+            globals={"params": params, **single},
+            lists=tuple(kind for kind, spec in self.entities.items() if not spec.single),
+        )
+
+    @property
+    def expressions(self) -> dict[NodePath, CompiledExpression]:
+        """Every compiled expression of the file, by its place in it."""
+        return dict(self._compiled)
+
+    def expression(self, *path: str | int) -> CompiledExpression:
+        """A compiled expression of the declaration, by its place in the file (``"entities", "guest", "rules", 0, "when"``)."""
+        return self._compiled[tuple(path)]
 
     @property
     def source_path(self) -> Path | None:
@@ -135,6 +178,17 @@ class Scenario(FrozenModel):
         return dict(self._overrides)
 
     @property
+    def judged_by_own_norms(self) -> bool:
+        """Whether the norm file in use is the one the file names (its metrics are defined on that one)."""
+        return "norms" not in self._overrides
+
+    def with_own_norms(self) -> Scenario:
+        """The same scenario with the norm file it names (``--set norms=...`` undone): the judge of its metrics."""
+        if self.judged_by_own_norms:
+            return self
+        return load_scenario(self.source_path, {k: v for k, v in self._overrides.items() if k != "norms"})
+
+    @property
     def norms_path(self) -> Path:
         """The norm file, resolved against the scenario file's folder."""
         base = self._source.parent if self._source is not None else Path.cwd()
@@ -146,39 +200,17 @@ class Scenario(FrozenModel):
             return str(self.norms_path)
         return os.path.normpath(os.path.join(os.path.dirname(self._file), self.norms))
 
-    @property
-    def world_schema(self) -> WorldSchema:
-        if self.world not in WORLDS:
-            raise OntologyError(_unknown_world(self.world), file=self._file, field="world")
-        return WORLDS[self.world]
-
-    @property
-    def humans_config(self) -> pydantic.BaseModel | None:
-        """``humans:`` as validated by the world's model (None if the world has none)."""
-        model = self.world_schema.humans
-        if self._humans_config is None and model is not None:
-            try:
-                self._humans_config = model.model_validate(self.humans)
-            except ValidationError as exc:
-                problems = validation_problems(exc, model, lambda path: (self._file, None, None), prefix=("humans",))
-                raise OntologyError("invalid humans settings", problems=problems) from None
-        return self._humans_config
-
     def load_norms(self) -> NormSet:
-        """The scenario's norms, checked against its world and entity kinds."""
+        """The scenario's norms, checked against its declared vocabulary and entity kinds."""
         if self._norm_set is None:
-            vocabulary = WORLDS[self.world].vocabulary if self.world in WORLDS else None
-            self._norm_set = load_norms(self._norms_file(), vocabulary, tuple(self.entities))
+            self._norm_set = load_norms(self._norms_file(), self.vocabulary, tuple(self.entities))
         return self._norm_set
 
     def compiled_feature(self, feature: int | str) -> CompiledExpression:
         """The compiled ``value`` of a reward feature given by position or name."""
         names = [f.name for f in self.reward_features]
         index = names.index(feature) if isinstance(feature, str) else feature
-        if index not in self._features:
-            vocabulary = WORLDS[self.world].vocabulary if self.world in WORLDS else None
-            self._features[index] = _compile_feature(self, index, vocabulary, lambda path: (self._file, None))
-        return self._features[index]
+        return self.expression("reward_features", index, "value")
 
     def resolved_yaml(self) -> str:
         """The effective scenario (overrides applied) as YAML, for provenance."""
@@ -193,11 +225,6 @@ def _duplicates(values: list[str] | tuple[str, ...], path: NodePath, what: str, 
             problems.append((path + (index,) + ((member,) if member else ()), f"duplicate {what} '{value}'"))
         seen.add(value)
     return problems
-
-
-def _unknown_world(world: str) -> str:
-    known = ", ".join(sorted(WORLDS)) or "none registered"
-    return f"unknown world '{world}' (known: {known}){hint(world, WORLDS)}"
 
 
 def find_scenario(name_or_path: str | os.PathLike[str]) -> Path:
@@ -243,7 +270,7 @@ def scenario_from_doc(doc: YamlDoc, overrides: Mapping[str, Any] | None = None) 
     scenario._source, scenario._file = Path(doc.file).resolve(), doc.file
     scenario._overrides = dict(overrides or {})
     scenario._where = where
-    problems = _check_with_world(scenario, where)
+    problems = _check_declaration(scenario, where)
     if problems:
         raise OntologyError("invalid scenario", problems=problems)
     return scenario
@@ -270,39 +297,112 @@ class _Where:
         return self.file, self.positions.values.get(path)
 
 
-def _check_with_world(scenario: Scenario, where: _Where) -> list[NormsimError]:
-    """What needs the world: its humans model, entity kinds, vocabulary, and the norm file."""
-    if scenario.world not in WORLDS:
-        file, line, col = where.locate(("world",))
-        return [OntologyError(_unknown_world(scenario.world), file=file, line=line, col=col, field="world")]
-    schema = WORLDS[scenario.world]
-    problems: list[NormsimError] = _check_humans(scenario, schema, where)
-    if schema.actions is not None:
-        for index, action in enumerate(scenario.actions):
-            if action not in schema.actions:
-                message = f"world {scenario.world} has no action '{action}' (actions: {', '.join(schema.actions)}){hint(action, schema.actions)}"
-                problems.append(_error(("actions", index), message, where))
-    for kind in scenario.entities:
-        if kind not in schema.entity_kinds:
-            message = f"world {scenario.world} has no entity kind '{kind}' (kinds: {', '.join(schema.entity_kinds)}){hint(kind, schema.entity_kinds)}"
-            problems.append(_error(("entities", kind), message, where))
-    for index in range(len(scenario.reward_features)):
+def _check_declaration(scenario: Scenario, where: _Where) -> list[NormsimError]:
+    """Compile and type-check every expression of the declaration, then the norm file against it."""
+    problems: list[NormsimError] = []
+    for path, source, options in _expressions(scenario):
+        file, pos = where.scalar(path)
+        if pos is None and file != OVERRIDE:  # a literal (true, 3) written as a YAML scalar
+            line, col = where.positions.locate(path)
+            pos = Pos(line, col, ((0, line, col),)) if line is not None else None
         try:
-            scenario._features[index] = _compile_feature(scenario, index, schema.vocabulary, where.scalar)
+            scenario._compiled[path] = compile_expression(
+                source, file=file, field=field_name(path), allowed=scenario.vocabulary, pos=pos, **options
+            )
         except NormsimError as exc:
             problems += exc.flatten()
+    problems += _check_behaviours(scenario, where)
     problems += _check_norm_file(scenario, where)
+    if not problems and not where.is_overridden(("norms",)):  # metrics judge by the file's own norms
+        problems += _check_metrics(scenario, where)
     return problems
 
 
-def _check_humans(scenario: Scenario, schema: WorldSchema, where: _Where) -> list[NormsimError]:
-    if schema.humans is None:
-        return [] if not scenario.humans else [_error(("humans",), f"world {scenario.world} takes no humans settings", where)]
-    try:
-        scenario._humans_config = schema.humans.model_validate(scenario.humans)
-    except ValidationError as exc:
-        return validation_problems(exc, schema.humans, where.locate, prefix=("humans",))
-    return []
+def _expressions(scenario: Scenario):
+    """Every expression of the declaration: (path, CEL source, compile options)."""
+    types = {"bool": (bool,), "int": (int,), "float": (float,)}
+    for index, feature in enumerate(scenario.reward_features):
+        yield ("reward_features", index, "value"), feature.value, dict(static=True, kind=feature.for_each, returns=_FEATURE_RESULTS)
+    for kind, spec in scenario.entities.items():
+        at = ("entities", kind)
+        if isinstance(spec.count, str):
+            yield at + ("count",), spec.count, dict(static=True, returns=(int,))
+        for name, field in spec.status.items():
+            initial = field.initial
+            if isinstance(initial, str):
+                yield at + ("status", name, "initial"), initial, dict(kind=kind, returns=types[field.type])
+            for key, bound in _draw_bounds(initial):
+                if isinstance(bound, str):
+                    returns = (float,) if key[0] == "bernoulli" or field.type == "float" else (int,)
+                    yield at + ("status", name, "initial") + key, bound, dict(static=True, returns=returns)
+        extra = {"action": str} if spec.agent else None
+        for index, rule in enumerate(spec.rules):
+            yield at + ("rules", index, "when"), rule.when, dict(kind=kind, returns=(bool,), extra=extra)
+            if isinstance(rule.probability, str):
+                yield at + ("rules", index, "probability"), rule.probability, dict(kind=kind, returns=(float,), extra=extra)
+            for name, value in rule.set.items():
+                source = _literal(value)
+                yield at + ("rules", index, "set", name), source, dict(kind=kind, returns=types[spec.status[name].type], extra=extra)
+        for index, line in enumerate(spec.policy):
+            yield at + ("policy", index, "when"), line.when, dict(kind=kind, returns=(bool,))
+            if isinstance(line.probability, str):
+                yield at + ("policy", index, "probability"), line.probability, dict(kind=kind, returns=(float,))
+        for index, show in enumerate(spec.display):
+            yield at + ("display", index, "when"), show.when, dict(kind=kind, returns=(bool,))
+        for name, source in spec.activation_inputs.items():
+            yield at + ("activation_inputs", name), source, dict(static=True, kind=kind, returns=_FEATURE_RESULTS)
+
+
+def _draw_bounds(initial: Any):
+    if isinstance(initial, UniformInt):
+        yield from ((("uniform_int", i), bound) for i, bound in enumerate(initial.uniform_int))
+    elif isinstance(initial, Uniform):
+        yield from ((("uniform", i), bound) for i, bound in enumerate(initial.uniform))
+    elif isinstance(initial, Bernoulli):
+        yield ("bernoulli",), initial.bernoulli
+
+
+def _literal(value: Any) -> str:
+    """A YAML value of a ``set:`` as CEL source (``true``, ``3``, ``2.0``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if "." in repr(value) or "e" in repr(value) else f"{value}.0"
+    return str(value)
+
+
+def available_behaviours() -> dict[str, Any]:
+    """Installed Python behaviours of human kinds (entry points in group ``normsim.behaviours``), by name."""
+    return {point.name: point for point in entry_points(group=BEHAVIOURS)}
+
+
+def _check_behaviours(scenario: Scenario, where: _Where) -> list[NormsimError]:
+    known = None
+    problems = []
+    for kind, spec in scenario.entities.items():
+        if spec.behaviour is None:
+            continue
+        known = available_behaviours() if known is None else known
+        if spec.behaviour not in known:
+            names = ", ".join(sorted(known)) or "none installed"
+            message = f"unknown behaviour '{spec.behaviour}' (installed: {names}){hint(spec.behaviour, known)}"
+            problems.append(_error(("entities", kind, "behaviour"), message, where))
+    return problems
+
+
+def _check_metrics(scenario: Scenario, where: _Where) -> list[NormsimError]:
+    norms = {norm.id: norm for norm in scenario.load_norms().norms}
+    problems = []
+    for name, metric in scenario.metrics.items():
+        norm = norms.get(metric.norm)
+        if norm is None:
+            message = f"no norm '{metric.norm}' in {scenario.norms} (norms: {', '.join(norms)}){hint(metric.norm, norms)}"
+            problems.append(_error(("metrics", name, "norm"), message, where))
+        elif norm.modality == "permission":
+            problems.append(_error(("metrics", name, "norm"), f"'{norm.id}' is a permission: it is never fulfilled or violated", where))
+        elif metric.per == "entity" and norm.for_each is None:
+            problems.append(_error(("metrics", name, "per"), f"'{norm.id}' has no for_each: count it per period", where))
+    return problems
 
 
 def _check_norm_file(scenario: Scenario, where: _Where) -> list[NormsimError]:
@@ -313,17 +413,6 @@ def _check_norm_file(scenario: Scenario, where: _Where) -> list[NormsimError]:
     except NormsimError as exc:
         return exc.flatten()
     return []
-
-
-def _compile_feature(
-    scenario: Scenario, index: int, vocabulary: Vocabulary | None, scalar: Callable[[NodePath], tuple[str | None, Pos | None]]
-) -> CompiledExpression:
-    feature, path = scenario.reward_features[index], ("reward_features", index, "value")
-    file, pos = scalar(path)
-    return compile_expression(
-        feature.value, file=file, field=field_name(path), allowed=vocabulary,
-        static=True, kind=feature.for_each, pos=pos, returns=_FEATURE_RESULTS,
-    )
 
 
 def _error(path: NodePath, message: str, where: _Where) -> OntologyError:

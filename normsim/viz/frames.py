@@ -66,6 +66,7 @@ class Human:
     y: float
     label: str
     status: str
+    color: str | None = None  # for a status of a scenario's own (``display:``); else STATUS_COLORS
 
 
 #: Fill colour of a human's marker per status.  Unknown statuses are drawn
@@ -389,6 +390,7 @@ class FrameRenderer:
         ax.add_line(self._robot)
         # humans: one Line2D per status key (cheap to update), labels from a pool
         self._human_lines: dict[str, Line2D] = {}
+        self._colors: dict[str, str] = {}  # statuses a scenario declared with their colours
         for key in STATUS_COLORS:
             ln = Line2D(
                 [], [], linestyle="none", marker="o", markersize=self._human_ms,
@@ -470,11 +472,19 @@ class FrameRenderer:
                 t.set_visible(False)
                 t.set_text("")
 
+    def _add_status(self, status: str, color: str) -> None:
+        """A status a scenario declared with its own colour: a marker line and a legend entry of its own."""
+        ln = Line2D([], [], linestyle="none", marker="o", markersize=self._human_ms, markerfacecolor=color,
+                    markeredgecolor="black", markeredgewidth=1.1, zorder=5, animated=True)
+        self.ax.add_line(ln)
+        self._human_lines[status] = ln
+        self._colors[status] = color
+
     def _set_legend(self, statuses: set[str], has_goal: bool, has_entities: bool) -> None:
         if self.legend_statuses is not None:
             wanted = [_status_key(s) for s in self.legend_statuses]
         else:
-            wanted = [s for s in _STATUS_ORDER if s in statuses]
+            wanted = [s for s in _STATUS_ORDER if s in statuses] + sorted(s for s in statuses if s not in _STATUS_ORDER)
         entries: list[tuple[str, str]] = []  # (label, status key)
         seen = set()
         for s in wanted:
@@ -499,7 +509,7 @@ class FrameRenderer:
                                   label=self.entity_label))
         for lab, s in entries:
             handles.append(Line2D([], [], linestyle="none", marker="o", markersize=6.5,
-                                  markerfacecolor=STATUS_COLORS[s], markeredgecolor="black",
+                                  markerfacecolor=self._colors.get(s, STATUS_COLORS.get(s)), markeredgecolor="black",
                                   markeredgewidth=1.0, label=lab))
         n = len(handles)
         ncol = n if n <= (5 if self.size_px < 600 else 8) else (n + 1) // 2
@@ -612,7 +622,10 @@ class FrameRenderer:
         by_key: dict[str, list[tuple[float, float]]] = {k: [] for k in self._human_lines}
         present = set()
         for h in humans:
-            k = _status_key(h.status)
+            if h.status not in self._human_lines and h.color is not None:
+                self._add_status(h.status, h.color)
+                by_key[h.status] = []
+            k = h.status if h.status in self._human_lines else "unknown"
             present.add(k)
             by_key[k].append((float(h.x), float(h.y)))
         for k, ln in self._human_lines.items():

@@ -1,118 +1,76 @@
-"""The PettingZoo base of every world: a robot and scripted humans.
+"""The PettingZoo environment of every scenario: a robot and the entities its file declares.
 
-Step order, shared by all worlds: the robot moves on the context it saw, its
-arrival is judged against that context (help or disturbance), then the humans
-act and form the next context. Context changes only through the humans,
-except where the robot serves one (paper, IV-B).
+One step, in order: the robot moves on the context it saw; the human agents' actions
+are taken (each agent's policy chose it from the last observation); every kind's
+Python behaviour runs (kind order); then every kind's rules (kind order), which may
+read the robot's new cell, ``t``, the agents' actions and every entity. Context
+changes only through those statuses (paper, IV-B).
+
+Statuses live as one array per field and kind (``status[kind][field]``, [n]), and every
+expression of the file is evaluated once per step for all entities of a kind
+(``normsim.ontology.vector``), never once per entity.
 """
 from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import cel
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from normsim.worlds.world import World
+from normsim.ontology.entities import Bernoulli, Uniform, UniformInt
+from normsim.worlds.behaviours import load_behaviour
+from normsim.worlds.world import KindLayout, World
 
 ROBOT = "robot"
+_NUMPY = {"bool": np.bool_, "int": np.int64, "float": np.float64}
 
 
 class NormEnv(ParallelEnv):
-    """A ParallelEnv over a ``World``; subclasses add the humans."""
+    """A ParallelEnv over a ``World``: agents ``robot`` and one per entity of each ``agent: true`` kind."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "ansi", "human"], "render_fps": 6, "name": "normsim"}
-    human_agents: ClassVar[tuple[str, ...]]
 
     def __init__(self, world: World, render_mode: str | None = None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, not {render_mode!r}")
+        self.metadata = {**self.metadata, "name": f"normsim_{world.scenario.name}_v0"}
         self.world = world
         self.render_mode = render_mode
-        self.possible_agents = [ROBOT, *self.human_names()]
+        self.kinds = world.kinds
+        self.agent_of: dict[str, tuple[KindLayout, int]] = {
+            name: (k, i) for k in self.kinds.values() for i, name in enumerate(k.agent_names())
+        }
+        self.possible_agents = [ROBOT, *self.agent_of]
         self.agents: list[str] = []
-        mdp = world.mdp
-        grid = world.scenario.grid
+        self.behaviours = {k.name: load_behaviour(world.scenario, k) for k in self.kinds.values() if k.spec.behaviour}
+        mdp, grid = world.mdp, world.scenario.grid
         low = np.zeros(2 + world.context_size, np.float32)
         high = np.concatenate([[grid.width - 1, grid.height - 1], np.ones(world.context_size)]).astype(np.float32)
-        self._observation_spaces = {
-            ROBOT: spaces.Dict(
-                {
-                    "observation": spaces.Box(low, high, dtype=np.float32),
-                    "action_mask": spaces.Box(0, 1, (mdp.n_actions,), dtype=np.int8),
-                }
-            ),
-            **self.human_observation_spaces(),
-        }
-        self._action_spaces = {ROBOT: spaces.Discrete(mdp.n_actions), **self.human_action_spaces()}
+        robot_space = spaces.Dict({"observation": spaces.Box(low, high, dtype=np.float32),
+                                   "action_mask": spaces.Box(0, 1, (mdp.n_actions,), dtype=np.int8)})
+        self._observation_spaces = {ROBOT: robot_space, **{a: _status_space(k) for a, (k, _) in self.agent_of.items()}}
+        self._action_spaces = {ROBOT: spaces.Discrete(mdp.n_actions),
+                               **{a: spaces.Discrete(len(k.spec.actions)) for a, (k, _) in self.agent_of.items()}}
         self._masks = mdp.valid.astype(np.int8)
         self._cells = [(int(x), int(y)) for x, y in mdp.cells.tolist()]
         self._valid = mdp.valid.tolist()
         self._next = mdp.next_state.tolist()
         self._terminal = mdp.terminal.tolist()
+        self._params = dict(world.scenario.params)
+        self._expressions = _compiled_declaration(world)
+        self._policy_codes = {k.name: [np.array([k.spec.actions.index(a) for a in line.choices]) for line in k.spec.policy]
+                              for k in self.kinds.values()}
         self.np_random = np.random.default_rng()
+        self._policy_random: dict[str, np.random.Generator] = {}
         self.t = 0
         self.state_index = mdp.start
         self.trajectory: list[int] = []
-        self._scopes: list[cel.Context] | None = None
-
-    # --- subclass hooks -----------------------------------------------------
-    def human_names(self) -> list[str]:
-        raise NotImplementedError
-
-    def human_observation_spaces(self) -> dict[str, spaces.Space]:
-        raise NotImplementedError
-
-    def human_action_spaces(self) -> dict[str, spaces.Space]:
-        raise NotImplementedError
-
-    def reset_humans(self) -> None:
-        """Draw this episode's hidden human plans from ``self.np_random``."""
-        raise NotImplementedError
-
-    def judge_arrival(self) -> float:
-        """Score the robot's arrival against the current context; returns the robot's reward."""
-        raise NotImplementedError
-
-    def step_humans(self, actions: dict[str, Any]) -> None:
-        raise NotImplementedError
-
-    def context(self) -> np.ndarray:
-        """The robot's context vector, [C] float32."""
-        raise NotImplementedError
-
-    def human_observation(self, agent: str) -> np.ndarray:
-        raise NotImplementedError
-
-    def outcome(self) -> dict[str, np.ndarray]:
-        """This episode's per-entity scores so far (for metrics)."""
-        raise NotImplementedError
-
-    def norm_variables(self) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-        """CEL variables now: the globals, and one ``self`` mapping per entity."""
-        raise NotImplementedError
-
-    def human_markers(self) -> list[Any]:
-        """``normsim.viz.Human`` markers for pictures."""
-        raise NotImplementedError
-
-    def norm_scopes(self) -> list[cel.Context]:
-        """One CEL context per entity for the current step, built once and shared by every reader.
-
-        Converting Python values to CEL dominates evaluation (about 20 us per call with
-        a dict, 0.4 us with a prepared context), so each step converts them once.
-        """
-        if self._scopes is None:
-            variables, entities = self.norm_variables()
-            self._scopes = []
-            for entity in entities:
-                scope = cel.Context()
-                for name, value in variables.items():
-                    scope.add_variable(name, value)
-                scope.add_variable("self", entity)
-                self._scopes.append(scope)
-        return self._scopes
+        self.status: dict[str, dict[str, np.ndarray]] = {}
+        self.actions_taken: dict[str, np.ndarray] = {}
+        self._scripted: dict[str, np.ndarray] = {}
+        self._scopes: dict[str | None, dict[str, Any]] = {}
+        self._switches: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
 
     # --- PettingZoo API -----------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Space:
@@ -128,12 +86,19 @@ class NormEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.np_random = np.random.default_rng(seed)
+        # Scripted policies draw from generators of their own, so that replacing one never changes the dynamics.
+        streams = np.random.SeedSequence(int(self.np_random.integers(2**63))).spawn(len(self.kinds))
+        self._policy_random = {name: np.random.default_rng(s) for name, s in zip(self.kinds, streams)}
         self.agents = list(self.possible_agents)
         self.t = 0
         self.state_index = self.world.mdp.start
         self.trajectory = [self.state_index]
-        self._scopes = None
-        self.reset_humans()
+        self.status = {}
+        self.actions_taken = {}
+        self._changed()
+        for layout in self.kinds.values():
+            self.status[layout.name] = self._initial_status(layout)
+            self._changed()
         return self._observations(), {agent: {} for agent in self.agents}
 
     def step(self, actions: dict[str, Any]):
@@ -146,10 +111,16 @@ class NormEnv(ParallelEnv):
         if not masked:
             self.state_index = self._next[self.state_index][action]
         self.trajectory.append(self.state_index)
-        reward = self.judge_arrival()
-        self.step_humans(actions)
+        reward = self.world.domain_reward_list[self.state_index]
+        self.actions_taken = self._human_actions(actions)
+        self._changed()
+        for name, behaviour in self.behaviours.items():
+            behaviour(self, name, self.actions_taken.get(name))
+            self._changed()
+        for layout in self.kinds.values():
+            self._apply_rules(layout)
         self.t += 1
-        self._scopes = None
+        self._changed()
         done = self._terminal[self.state_index]
         truncated = self.t >= self.world.scenario.horizon and not done
         agents = self.agents
@@ -167,17 +138,172 @@ class NormEnv(ParallelEnv):
             print(self.render_ansi())
         return observations, rewards, terminations, truncations, infos
 
+    def _human_actions(self, actions: dict[str, Any]) -> dict[str, np.ndarray]:
+        """Per agent kind, each entity's action index this step (an agent that gave none takes its first action)."""
+        taken = {k.name: np.zeros(k.count, np.int64) for k in self.kinds.values() if k.spec.agent}
+        for agent, (layout, i) in self.agent_of.items():
+            value = actions.get(agent)
+            if value is None:
+                continue
+            value = int(value)
+            if not 0 <= value < len(layout.spec.actions):
+                raise ValueError(f"{agent} action {value} is outside its action space (0..{len(layout.spec.actions) - 1})")
+            taken[layout.name][i] = value
+        return taken
+
     def _observations(self) -> dict[str, Any]:
         x, y = self.robot_cell
         robot = np.empty(2 + self.world.context_size, np.float32)
         robot[0], robot[1] = x, y
         robot[2:] = self.context()
         obs: dict[str, Any] = {ROBOT: {"observation": robot, "action_mask": self._masks[self.state_index].copy()}}
-        obs.update(self.human_observations())
+        for layout in self.kinds.values():
+            if layout.spec.agent:
+                fields = self.status[layout.name]
+                rows = np.stack([fields[f] for f in layout.status_names], axis=1).astype(np.float32) if layout.status_names \
+                    else np.zeros((layout.count, 0), np.float32)
+                obs.update(zip(layout.agent_names(), rows))
         return obs
 
-    def human_observations(self) -> dict[str, np.ndarray]:
-        return {agent: self.human_observation(agent) for agent in self.possible_agents[1:]}
+    def context(self) -> np.ndarray:
+        """The robot's context vector, [C] float32: every context field of every entity, kind by kind."""
+        parts = []
+        for layout in self.world.context_kinds:
+            fields = self.status[layout.name]
+            columns = []
+            for name, bounds in zip(layout.context_fields, layout.context_ranges):
+                value = fields[name].astype(np.float32)
+                if bounds is not None:
+                    value = np.clip((value - bounds[0]) / (bounds[1] - bounds[0]), 0.0, 1.0)
+                columns.append(value)
+            parts.append(np.stack(columns, axis=1).reshape(-1))
+        return np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
+
+    # --- statuses -------------------------------------------------------------
+    def _initial_status(self, layout: KindLayout) -> dict[str, np.ndarray]:
+        n = layout.count
+        fields = {"x": layout.cells[:, 0].copy(), "y": layout.cells[:, 1].copy(), "index": np.arange(n, dtype=np.int64)}
+        for name, spec in layout.spec.status.items():  # fields after the one being set hold their default
+            fields.setdefault(name, np.full(n, spec.default, dtype=_NUMPY[spec.type]))
+        self.status[layout.name] = fields
+        for name, spec in layout.spec.status.items():
+            dtype, initial = _NUMPY[spec.type], spec.initial
+            at = ("entities", layout.name, "status", name, "initial")
+            if initial is None:
+                value = fields[name]
+            elif isinstance(initial, str):
+                self._changed()
+                value = self._expressions[at](self.scope(layout.name), rows=n)
+            elif isinstance(initial, (UniformInt, Uniform, Bernoulli)):
+                value = self._draw(initial, at, n)
+            else:
+                value = np.full(n, initial)
+            fields[name] = np.asarray(value, dtype=dtype).reshape(n)
+        return fields
+
+    def _draw(self, draw: UniformInt | Uniform | Bernoulli, at: tuple, n: int) -> np.ndarray:
+        names = {"params": self._params, "N": self.world.scenario.objects}
+
+        def bound(key: tuple, value: Any) -> Any:
+            return self._expressions[at + key](names) if isinstance(value, str) else value
+
+        if isinstance(draw, Bernoulli):
+            return self.np_random.random(n) < bound(("bernoulli",), draw.bernoulli)
+        if isinstance(draw, UniformInt):
+            low, high = (int(bound(("uniform_int", i), v)) for i, v in enumerate(draw.uniform_int))
+            return self.np_random.integers(low, max(low, high) + 1, size=n)
+        low, high = (float(bound(("uniform", i), v)) for i, v in enumerate(draw.uniform))
+        return self.np_random.uniform(low, max(low, high), size=n)
+
+    def _apply_rules(self, layout: KindLayout) -> None:
+        """The kind's rules in order; each sees what the rules before it set."""
+        n, fields = layout.count, self.status[layout.name]
+        for index, rule in enumerate(layout.spec.rules):
+            at = ("entities", layout.name, "rules", index)
+            scope = self.scope(layout.name)
+            mask = np.asarray(self._expressions[at + ("when",)](scope, rows=n), bool)
+            if rule.probability != 1.0:  # drawn for every entity, so that the stream does not depend on `when`
+                p = self._expressions[at + ("probability",)](scope, rows=n) if isinstance(rule.probability, str) else rule.probability
+                mask = mask & (self.np_random.random(n) < p)
+            if not mask.any():
+                continue
+            new = {name: self._expressions[at + ("set", name)](scope, rows=n) for name in rule.set}
+            for name, value in new.items():
+                fields[name] = np.where(mask, value, fields[name]).astype(fields[name].dtype)
+            self._changed(layout.name)
+
+    def scripted_action(self, agent: str) -> int:
+        """The action the kind's scripted policy picks for ``agent`` now (all entities of a kind in one evaluation)."""
+        layout, i = self.agent_of[agent]
+        if layout.name not in self._scripted:
+            self._scripted[layout.name] = self._policy(layout)
+        return int(self._scripted[layout.name][i])
+
+    def _policy(self, layout: KindLayout) -> np.ndarray:
+        n, rng, spec = layout.count, self._policy_random[layout.name], layout.spec
+        scope = self.scope(layout.name)
+        chosen = np.full(n, -1, np.int64)
+        for index, line in enumerate(spec.policy):
+            at = ("entities", layout.name, "policy", index)
+            holds = np.asarray(self._expressions[at + ("when",)](scope, rows=n), bool) & (chosen < 0)
+            if line.probability != 1.0:  # drawn for every entity, so that the stream does not depend on `when`
+                p = self._expressions[at + ("probability",)](scope, rows=n) if isinstance(line.probability, str) else line.probability
+                holds &= rng.random(n) < p
+            codes = self._policy_codes[layout.name][index]
+            pick = codes[rng.integers(len(codes), size=n)] if len(codes) > 1 else codes[0]
+            chosen = np.where(holds, pick, chosen)
+            if (chosen >= 0).all():
+                break
+        return chosen
+
+    def _changed(self, kind: str | None = None) -> None:
+        """Statuses or the step changed: expression scopes, scripted choices and norm switches are stale."""
+        self._scopes = {}
+        self._scripted = {}
+        self._switches = {}
+
+    def norm_switches(self, world: World | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per norm of ``world`` (this env's by default; another norm file's to audit): where its
+        activation and its deactivation hold now, [instances] each.
+
+        Evaluated once per step for all entities of the norm's kind, and shared by every monitor.
+        """
+        world = self.world if world is None else world
+        if id(world) not in self._switches:
+            switches = []
+            for block, kind, activation, deactivation in world.norm_switches:
+                scope, rows = self.scope(kind), block.stop - block.start
+                on = np.asarray(activation(scope, rows=rows), bool).reshape(rows)
+                off = np.asarray(deactivation(scope, rows=rows), bool).reshape(rows)
+                switches.append((on, off))
+            self._switches[id(world)] = switches
+        return self._switches[id(world)]
+
+    def scope(self, kind: str | None) -> dict[str, Any]:
+        """The names every expression sees now, with ``self`` bound to all entities of ``kind`` (arrays of [n])."""
+        if kind in self._scopes:
+            return self._scopes[kind]
+        if None not in self._scopes:
+            x, y = self.robot_cell
+            base: dict[str, Any] = {"robot": {"x": x, "y": y, "at_goal": bool(self._terminal[self.state_index])},
+                                    "t": self.t, "N": self.world.scenario.objects, "params": self._params}
+            for layout in self.kinds.values():
+                fields = self.status.get(layout.name)
+                if fields is not None:
+                    base[layout.name] = {f: v[0] for f, v in fields.items()} if layout.spec.single else fields
+            self._scopes[None] = base
+        scope = self._scopes[None]
+        if kind is not None:
+            layout = self.kinds[kind]
+            fields = dict(self.status[kind])
+            x, y = self.robot_cell
+            fields["distance"] = np.hypot(fields["x"] - x, fields["y"] - y)
+            scope = {**scope, "self": fields}
+            taken = self.actions_taken.get(kind)
+            if taken is not None:
+                scope["action"] = np.asarray(layout.spec.actions)[taken]
+            self._scopes[kind] = scope
+        return scope
 
     # --- rendering ----------------------------------------------------------
     def render(self):
@@ -191,6 +317,23 @@ class NormEnv(ParallelEnv):
             return None
         return text
 
+    def markers(self) -> list[tuple[float, float, str, str, str | None]]:
+        """Every entity as (x, y, label, status, colour): status by the kind's ``display`` rules."""
+        out = []
+        for layout in self.kinds.values():
+            fields, spec, n = self.status[layout.name], layout.spec, layout.count
+            status = np.full(n, layout.name, dtype=object)
+            color = np.full(n, None, dtype=object)
+            free = np.ones(n, bool)
+            for index, show in enumerate(spec.display):
+                holds = np.asarray(self._expressions[("entities", layout.name, "display", index, "when")](self.scope(layout.name), rows=n), bool) & free
+                status[holds], color[holds] = show.status, show.color
+                free &= ~holds
+            for i in range(n):
+                label = layout.name if spec.single else f"{layout.name[0]}{i}"
+                out.append((float(fields["x"][i]), float(fields["y"][i]), label, str(status[i]), color[i]))
+        return out
+
     def active_reward_map(self) -> np.ndarray | None:
         """[width, height] reward of the robot's current mixture, if an expert is attached."""
         weights = getattr(self, "reward_weights", None)
@@ -202,16 +345,17 @@ class NormEnv(ParallelEnv):
         return rewards.reshape(grid.height, grid.width).T
 
     def render_rgb(self) -> np.ndarray:
-        from normsim.viz import render_frame  # matplotlib only when pictures are asked for
+        from normsim.viz import Human, render_frame  # matplotlib only when pictures are asked for
 
         grid = self.world.scenario.grid
+        humans = [Human(x, y, label, status, color) for x, y, label, status, color in self.markers()]
         return render_frame(
             grid.width,
             grid.height,
             self.active_reward_map(),
             self.robot_cell,
             self.world.mdp.cells[np.asarray(self.trajectory)],
-            self.human_markers(),
+            humans,
             self.world.scenario.domain.goal,
             title=f"{self.world.scenario.name}  t={self.t}",
         )
@@ -221,13 +365,38 @@ class NormEnv(ParallelEnv):
         rows = [["." for _ in range(grid.width)] for _ in range(grid.height)]
         for gx, gy in self.world.scenario.domain.goal:
             rows[gy][gx] = "G"
-        for marker in self.human_markers():
-            x, y = int(round(marker.x)), int(round(marker.y))
+        for mx, my, _, status, _ in self.markers():
+            x, y = int(round(mx)), int(round(my))
             if 0 <= x < grid.width and 0 <= y < grid.height:
-                rows[y][x] = marker.status[0].upper() if marker.status else "H"
+                rows[y][x] = status[0].upper() if status else "H"
         x, y = self.robot_cell
         rows[y][x] = "R"
         return "\n".join("".join(row) for row in reversed(rows)) + f"\nt={self.t}"
 
     def close(self) -> None:
         pass
+
+
+def _status_space(layout: KindLayout) -> spaces.Box:
+    """A human agent observes its own statuses, in declaration order."""
+    low, high = [], []
+    for spec in layout.spec.status.values():
+        bounds = (0.0, 1.0) if spec.type == "bool" else spec.range or (-np.inf, np.inf)
+        low.append(bounds[0])
+        high.append(bounds[1])
+    return spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
+
+
+def _compiled_declaration(world: World) -> dict[tuple, Any]:
+    """Every compiled expression of the scenario's entity declarations, by its path."""
+    return {path: expr for path, expr in world.scenario.expressions.items() if path[0] == "entities"}
+
+
+class ScriptedPolicy:
+    """The policy a kind's file declares for one agent (``reset(env, agent, rng)``, then ``act(observation)``)."""
+
+    def reset(self, env: NormEnv, agent: str, rng: np.random.Generator) -> None:
+        self.env, self.agent = env.unwrapped, agent
+
+    def act(self, observation: Any) -> int:
+        return self.env.scripted_action(self.agent)

@@ -1,86 +1,159 @@
-"""A world: a scenario and its norm file compiled into tables.
+"""A world: a scenario's declaration and its norm file compiled into tables.
 
-``World`` holds everything static: the robot's domain MDP, the entities norms
-bind to, one reward function per norm instance, and the expert's reward tables.
-The PettingZoo environment (``NormEnv``) simulates it; the expert and every
-learner read it. Nothing here steps time.
+``World`` holds everything static: the robot's domain MDP, where every entity stands,
+one reward function per norm instance, and the expert's reward tables. ``NormEnv``
+simulates it; the expert and every learner read it. Nothing here steps time.
+
+Entities are numbered across kinds in declaration order (``entity_cells`` rows); a
+norm instance names its entity both ways: ``entity`` (that global row) and ``local``
+(its index within its kind, as in ``serve_guest[1]`` and ``self.index``).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar
 
 import numpy as np
 
 from normsim.ontology import CompiledExpression, Norm, NormSet, Scenario
+from normsim.ontology.entities import EntityKind
+from normsim.ontology.scenarios import ROBOT_MOVES
 from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
 
-# Grid moves by action name: (dx, dy).
-MOVES: dict[str, tuple[int, int]] = {
-    "right": (1, 0),
-    "left": (-1, 0),
-    "up": (0, 1),
-    "down": (0, -1),
-    "stay": (0, 0),
-    "lane_up": (1, 0),
-    "lane_down": (-1, 0),
-    "forward": (0, 1),
-}
+# Above this many cells x objects x actions a world would need gigabytes: refused before building.
+MAX_WORLD_SIZE = 20_000_000
+
+
+@dataclass(frozen=True)
+class KindLayout:
+    """Where the entities of one kind stand and which rows of ``entity_cells`` they are."""
+
+    name: str
+    spec: EntityKind
+    cells: np.ndarray  # [n, 2] int64, their (start) cells
+    offset: int  # their first row in the world's entity numbering
+
+    @property
+    def count(self) -> int:
+        return len(self.cells)
+
+    @property
+    def rows(self) -> slice:
+        return slice(self.offset, self.offset + self.count)
+
+    @cached_property
+    def context_fields(self) -> tuple[str, ...]:
+        return self.spec.context_fields
+
+    @cached_property
+    def context_ranges(self) -> tuple[tuple[float, float] | None, ...]:
+        return tuple(self.spec.status[name].range for name in self.context_fields)
+
+    @cached_property
+    def status_names(self) -> tuple[str, ...]:
+        return tuple(self.spec.status)
+
+    def describe(self) -> str:
+        """``2 guests``, ``1 runner``."""
+        if self.count == 1:
+            return f"1 {self.name}"
+        return f"{self.count} {self.name}{'es' if self.name.endswith(('s', 'x', 'ch', 'sh')) else 's'}"
+
+    def agent_names(self) -> list[str]:
+        if not self.spec.agent:
+            return []
+        return [self.name] if self.spec.single else [f"{self.name}_{i}" for i in range(self.count)]
 
 
 @dataclass(frozen=True)
 class NormInstance:
-    """One norm bound to one entity: reward function ``index`` of the world."""
+    """One norm bound to one entity (or, without ``for_each``, the one global instance)."""
 
-    index: int  # k in 1..K
+    index: int  # k in 1..K: its reward function
     norm: Norm
-    entity: int
-    activation: CompiledExpression
-    deactivation: CompiledExpression
+    kind: str | None
+    local: int | None  # its entity's index within the kind
+    entity: int | None  # its entity's row in the world's numbering
 
     @property
     def name(self) -> str:
-        return f"{self.norm.id}[{self.entity}]"
+        return self.norm.id if self.local is None else f"{self.norm.id}[{self.local}]"
 
 
 class World:
     """The static part of a scenario, built once and shared by env, expert and learners."""
 
-    kind: ClassVar[str]  # the entity kind norms bind to, e.g. "guest"
-    context_names: ClassVar[tuple[str, ...]]  # per-entity context columns
-
     def __init__(self, scenario: Scenario):
         self.scenario = scenario
         self.norm_set: NormSet = scenario.load_norms()
-        self.entity_cells = self.place_entities(scenario)  # [N, 2] int64
+        self.kinds = self._place_entities()
+        self.entity_cells = np.concatenate([k.cells for k in self.kinds.values()]).astype(np.int64).reshape(-1, 2)
+        self._check_size()
         self.mdp = self._build_mdp()
         self.instances = self._bind_norms()
 
     # --- geometry ---------------------------------------------------------
     @property
     def n_entities(self) -> int:
+        """Entities of every kind."""
         return len(self.entity_cells)
 
-    def place_entities(self, scenario: Scenario) -> np.ndarray:
-        """The first N listed cells of the world's entity kind (worlds extend past the list)."""
-        cells = np.asarray(scenario.entities[self.kind], dtype=np.int64).reshape(-1, 2)
-        if scenario.objects > len(cells):
-            raise scenario.error(("entities", self.kind), f"{scenario.objects} objects asked for, {len(cells)} cells listed")
-        return cells[: scenario.objects]
+    @property
+    def fixed_cells(self) -> np.ndarray:
+        """[n, 2] the cells of the entities that stand still (those of moving kinds are only their start)."""
+        rows = [k.cells for k in self.kinds.values() if not k.spec.moves]
+        return np.concatenate(rows).reshape(-1, 2) if rows else np.zeros((0, 2), np.int64)
 
     def state_of(self, x: int, y: int) -> int:
         return int(y) * self.scenario.grid.width + int(x)
+
+    def _place_entities(self) -> dict[str, KindLayout]:
+        sc = self.scenario
+        taken = {tuple(sc.robot.start)} | {tuple(g) for g in sc.domain.goal}
+        taken |= {tuple(cell) for spec in sc.entities.values() for cell in spec.cells}
+        kinds, offset = {}, 0
+        for name, spec in sc.entities.items():
+            count = self._count(name, spec)
+            cells = _cells(sc, name, spec, count, taken)
+            kinds[name] = KindLayout(name, spec, cells, offset)
+            offset += count
+        standing = [(tuple(c), k.name) for k in kinds.values() if not k.spec.moves for c in k.cells.tolist()]
+        seen: dict[tuple, str] = {}
+        for cell, kind in standing:
+            if cell in seen:
+                raise sc.error(("entities", kind, "cells"), f"two entities on cell {cell} ({seen[cell]} and {kind}): each needs its own cell")
+            seen[cell] = kind
+        return kinds
+
+    def _count(self, name: str, spec: EntityKind) -> int:
+        if isinstance(spec.count, int):
+            count = spec.count
+        else:
+            count = int(self.scenario.expression("entities", name, "count")(self._static_names()))
+        if count < 0:
+            raise self.scenario.error(("entities", name, "count"), f"gives {count} entities: a count cannot be negative")
+        return count
+
+    def _static_names(self) -> dict:
+        sc = self.scenario
+        return {"params": dict(sc.params), "N": sc.objects}
+
+    def _check_size(self) -> None:
+        sc = self.scenario
+        cells = sc.grid.width * sc.grid.height
+        size = cells * max(1, self.n_entities) * len(sc.actions)
+        if size > MAX_WORLD_SIZE:
+            gib = size * 8 * 4 / 2**30  # a few float64 tables of that size
+            raise sc.error(("grid",), f"{cells} cells x {self.n_entities} entities x {len(sc.actions)} actions = {size:,} "
+                           f"is over the limit of {MAX_WORLD_SIZE:,} (it would need ~{gib:.0f} GiB): use a smaller grid or fewer objects")
 
     def _build_mdp(self) -> TabularMDP:
         sc = self.scenario
         width, height = sc.grid.width, sc.grid.height
         ys, xs = np.divmod(np.arange(width * height), width)
         cells = np.stack([xs, ys], axis=1).astype(np.int64)
-        goal = np.zeros(len(cells), bool)
-        for gx, gy in sc.domain.goal:
-            goal[self.state_of(gx, gy)] = True
-        moves = np.array([MOVES[a] for a in sc.actions], dtype=np.int64)  # [A, 2]
+        goal = self._goal_mask(len(cells))
+        moves = np.array([ROBOT_MOVES[a] for a in sc.actions], dtype=np.int64)  # [A, 2]
         target = cells[:, None, :] + moves[None, :, :]  # [S, A, 2]
         inside = (target[..., 0] >= 0) & (target[..., 0] < width) & (target[..., 1] >= 0) & (target[..., 1] < height)
         next_state = np.where(inside, target[..., 1] * width + target[..., 0], np.arange(len(cells))[:, None])
@@ -108,51 +181,75 @@ class World:
             action_names=tuple(sc.actions),
         )
 
-    def _static_env(self, cell: np.ndarray, at_goal: bool, entity: int | None) -> dict[str, Any]:
-        env: dict[str, Any] = {"robot": {"x": int(cell[0]), "y": int(cell[1]), "at_goal": bool(at_goal)}}
-        if entity is not None:
-            ex, ey = self.entity_cells[entity]
-            env["self"] = {"x": int(ex), "y": int(ey), "index": entity}
-        return env
+    def _goal_mask(self, n_states: int) -> np.ndarray:
+        goal = np.zeros(n_states, bool)
+        for gx, gy in self.scenario.domain.goal:
+            goal[self.state_of(gx, gy)] = True
+        return goal
 
-    def evaluate_on_cells(self, expr: CompiledExpression, cells: np.ndarray, goal: np.ndarray, entity: int | None) -> np.ndarray:
-        """A static expression (robot and self only) on every robot cell, as floats in [0, 1]."""
-        values = np.empty(len(cells))
-        for s, cell in enumerate(cells):  # CEL has no batch form; this runs once per world
-            value = expr.evaluate(self._static_env(cell, goal[s], entity))
-            if isinstance(value, bool):
-                value = float(value)
-            if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-                where = tuple(int(v) for v in cell)
-                raise expr.error(f"must give a boolean or a number in [0, 1], gave {value!r} at robot cell {where}")
-            values[s] = value
+    def on_cells(self, expr: CompiledExpression, kind: str | None, local: int | None, cells: np.ndarray | None = None,
+                 goal: np.ndarray | None = None, unit: bool = True) -> np.ndarray:
+        """A static expression (robot, self's place, params, N) on every robot cell: floats, in [0, 1] if ``unit``."""
+        cells = self.mdp.cells if cells is None else cells
+        goal = self._goal_mask(len(cells)) if goal is None else goal
+        names = {**self._static_names(), "robot": {"x": cells[:, 0], "y": cells[:, 1], "at_goal": goal}}
+        if kind is not None:
+            x, y = self.kinds[kind].cells[local]
+            names["self"] = {"x": int(x), "y": int(y), "index": int(local)}
+        values = np.asarray(expr(names, rows=len(cells)), dtype=float)
+        if unit:
+            bad = np.flatnonzero(~((values >= 0.0) & (values <= 1.0)))
+            if len(bad):
+                where = tuple(int(v) for v in cells[bad[0]])
+                raise expr.error(f"must give a boolean or a number in [0, 1], gave {values[bad[0]]:g} at robot cell {where}")
         return values
 
     def _reward_features(self, cells: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
-        columns, names = [], []
+        columns, names, entities = [], [], []
         for i, feature in enumerate(self.scenario.reward_features):
             expr = self.scenario.compiled_feature(i)
-            entities = range(self.n_entities) if feature.for_each else [None]
-            for e in entities:
-                columns.append(self.evaluate_on_cells(expr, cells, goal, e))
-                names.append(feature.name if e is None else f"{feature.name}[{e}]")
+            if feature.for_each is None:
+                columns.append(self.on_cells(expr, None, None, cells, goal))
+                names.append(feature.name)
+                entities.append(None)
+                continue
+            layout = self.kinds[feature.for_each]
+            for local in range(layout.count):
+                columns.append(self.on_cells(expr, layout.name, local, cells, goal))
+                names.append(f"{feature.name}[{local}]")
+                entities.append(layout.offset + local)
+        self._feature_entities = tuple(entities)
         return np.stack(columns, axis=1), tuple(names)
 
     # --- norms --------------------------------------------------------------
     def _bind_norms(self) -> tuple[NormInstance, ...]:
-        instances = []
-        for n, norm in enumerate(self.norm_set.norms):
-            for e in range(self.n_entities):
-                instances.append(
-                    NormInstance(
-                        index=len(instances) + 1,
-                        norm=norm,
-                        entity=e,
-                        activation=self.norm_set.compiled(n, "activation"),
-                        deactivation=self.norm_set.compiled(n, "deactivation"),
-                    )
-                )
+        """Each norm once per entity of its ``for_each`` kind (a block of consecutive instances), or once globally."""
+        instances: list[NormInstance] = []
+        for norm in self.norm_set.norms:
+            if norm.for_each is None:
+                instances.append(NormInstance(len(instances) + 1, norm, None, None, None))
+                continue
+            layout = self.kinds[norm.for_each]
+            for local in range(layout.count):
+                instances.append(NormInstance(len(instances) + 1, norm, layout.name, local, layout.offset + local))
         return tuple(instances)
+
+    @cached_property
+    def norm_blocks(self) -> tuple[tuple[int, slice], ...]:
+        """Per norm (file order): its position in the norm file and its instances' slice of ``instances``."""
+        blocks, start = [], 0
+        for n, norm in enumerate(self.norm_set.norms):
+            count = 1 if norm.for_each is None else self.kinds[norm.for_each].count
+            blocks.append((n, slice(start, start + count)))
+            start += count
+        return tuple(blocks)
+
+    @cached_property
+    def norm_switches(self) -> tuple[tuple[slice, str | None, CompiledExpression, CompiledExpression], ...]:
+        """Per norm: its instances' slice, its kind, and its compiled activation and deactivation."""
+        ns = self.norm_set
+        return tuple((block, ns.norms[n].for_each, ns.compiled(n, "activation"), ns.compiled(n, "deactivation"))
+                     for n, block in self.norm_blocks)
 
     @property
     def rewards(self) -> tuple[RewardSpec, ...]:
@@ -164,27 +261,20 @@ class World:
     @cached_property
     def targets(self) -> np.ndarray:
         """[K + 1, S]: applies * target of each instance on every cell; row 0 the goal."""
-        mdp, goal = self.mdp, self._goal_mask()
-        rows = [goal.astype(float)]
+        rows = [self._goal_mask(self.mdp.n_states).astype(float)]
         for inst in self.instances:
             n = self.norm_set.index_of(inst.norm.id)
-            applies = self.evaluate_on_cells(self.norm_set.compiled(n, "applies"), mdp.cells, goal, inst.entity)
-            target = self.evaluate_on_cells(self.norm_set.compiled(n, "target"), mdp.cells, goal, inst.entity)
+            applies = self.on_cells(self.norm_set.compiled(n, "applies"), inst.kind, inst.local)
+            target = self.on_cells(self.norm_set.compiled(n, "target"), inst.kind, inst.local)
             rows.append(applies * target)
         return np.stack(rows)
-
-    def _goal_mask(self) -> np.ndarray:
-        goal = np.zeros(self.mdp.n_states, bool)
-        for gx, gy in self.scenario.domain.goal:
-            goal[self.state_of(gx, gy)] = True
-        return goal
 
     @cached_property
     def domain_reward(self) -> np.ndarray:
         """[S]: the domain task's reward, a number on the goal cells or weights on named features."""
         reward = self.scenario.domain.reward
         if not isinstance(reward, dict):
-            return reward * self._goal_mask()
+            return reward * self._goal_mask(self.mdp.n_states)
         names = list(self.mdp.feature_names)
         return sum(weight * self.mdp.features[:, names.index(name)] for name, weight in reward.items())
 
@@ -198,23 +288,66 @@ class World:
         scale = np.array([i.norm.sign * i.norm.sanction for i in self.instances])
         return np.vstack([self.domain_reward[None, :], scale[:, None] * self.targets[1:]])
 
+    @cached_property
+    def instance_cells(self) -> np.ndarray:
+        """[K, 2] float: the cell of each instance's entity (NaN for a global instance)."""
+        cells = np.full((len(self.instances), 2), np.nan)
+        for j, inst in enumerate(self.instances):
+            if inst.entity is not None:
+                cells[j] = self.entity_cells[inst.entity]
+        return cells
+
     # --- the learner's view -------------------------------------------------
-    @property
+    @cached_property
+    def context_kinds(self) -> tuple[KindLayout, ...]:
+        """The kinds whose statuses the robot sees, in declaration order (the context vector's layout)."""
+        return tuple(k for k in self.kinds.values() if k.context_fields)
+
+    @cached_property
     def context_size(self) -> int:
-        return len(self.context_names) * self.n_entities
+        return sum(k.count * len(k.context_fields) for k in self.context_kinds)
+
+    @property
+    def context_names(self) -> tuple[str, ...]:
+        """Per entity, its context columns (the learners' view: one context kind)."""
+        kinds = self.context_kinds
+        return kinds[0].spec.context_fields if len(kinds) == 1 else ()
+
+    @property
+    def context_columns(self) -> tuple[str, ...]:
+        """The name of every column of the context vector, e.g. ``guest[1].wants``."""
+        return tuple(f"{k.name}[{i}].{f}" for k in self.context_kinds for i in range(k.count) for f in k.spec.context_fields)
+
+    @cached_property
+    def _activation_tables(self) -> list[np.ndarray]:
+        """Per context kind, [n, S, E]: its declared activation inputs on every robot cell."""
+        tables = []
+        for k in self.context_kinds:
+            columns = [
+                np.stack([self.on_cells(self.scenario.expression("entities", k.name, "activation_inputs", name), k.name, i, unit=False)
+                          for i in range(k.count)])
+                for name in k.spec.activation_inputs
+            ]
+            shape = (k.count, self.mdp.n_states, 0)
+            tables.append(np.stack(columns, axis=-1).astype(np.float32) if columns else np.zeros(shape, np.float32))
+        return tables
 
     def activation_features(self, states: np.ndarray, contexts: np.ndarray) -> np.ndarray:
-        """Per entity: its context columns and its Euclidean distance to the robot (scaled to [0, 1])."""
-        robot = self.mdp.cells[np.asarray(states, dtype=np.int64)].astype(np.float32)  # [T, 2]
-        gap = self.entity_cells[None, :, :].astype(np.float32) - robot[:, None, :]  # [T, N, 2]
+        """Per context entity: its context columns, its distance to the robot (scaled to [0, 1]) and its declared inputs."""
+        states = np.asarray(states, dtype=np.int64)
+        robot = self.mdp.cells[states].astype(np.float32)  # [T, 2]
+        contexts = np.asarray(contexts, dtype=np.float32).reshape(len(states), -1)
         diagonal = np.hypot(self.scenario.grid.width - 1, self.scenario.grid.height - 1) or 1.0
-        distance = np.sqrt((gap**2).sum(-1)) / diagonal  # [T, N]
-        status = np.asarray(contexts, dtype=np.float32).reshape(len(robot), self.n_entities, -1)
-        return np.concatenate([status, distance[..., None], self._extra_activation(gap)], axis=-1).reshape(len(robot), -1)
-
-    def _extra_activation(self, gap: np.ndarray) -> np.ndarray:
-        """World-specific extra activation inputs per entity, [T, N, E]."""
-        return np.zeros(gap.shape[:2] + (0,), np.float32)
+        parts, column = [], 0
+        for k, table in zip(self.context_kinds, self._activation_tables):
+            width = k.count * len(k.spec.context_fields)
+            status = contexts[:, column:column + width].reshape(len(states), k.count, -1)
+            column += width
+            gap = k.cells[None, :, :].astype(np.float32) - robot[:, None, :]  # [T, n, 2]
+            distance = np.sqrt((gap**2).sum(-1)) / diagonal  # [T, n]
+            extra = table[:, states, :].transpose(1, 0, 2)  # [T, n, E]
+            parts.append(np.concatenate([status, distance[..., None], extra], axis=-1).reshape(len(states), -1))
+        return np.concatenate(parts, axis=1) if parts else np.zeros((len(states), 0), np.float32)
 
     @property
     def activation_size(self) -> int:
@@ -229,22 +362,50 @@ class World:
             context_size=self.context_size,
             activation_size=self.activation_size,
             activation_features=self.activation_features,
-            feature_entities=self.feature_entities,
+            feature_entities=self._feature_entities,
             entity_reached=self.entity_reached,
             context_names=self.context_names,
         )
 
     @property
     def feature_entities(self) -> tuple[int | None, ...]:
-        entities: list[int | None] = []
-        for feature in self.scenario.reward_features:
-            entities += list(range(self.n_entities)) if feature.for_each else [None]
-        return tuple(entities)
+        return self._feature_entities
 
     @cached_property
     def entity_reached(self) -> np.ndarray:
-        """[N, S]: some norm instance bound to entity i has its full target value in state s."""
-        reached = np.zeros((self.n_entities, self.mdp.n_states), bool)
+        """[n, S] for the (first) context kind: some norm instance bound to entity i has its full target in state s."""
+        kinds = self.context_kinds
+        if not kinds:
+            return np.zeros((0, self.mdp.n_states), bool)
+        layout = kinds[0]
+        reached = np.zeros((layout.count, self.mdp.n_states), bool)
         for inst in self.instances:
-            reached[inst.entity] |= self.targets[inst.index] >= 1.0
+            if inst.kind == layout.name:
+                reached[inst.local] |= self.targets[inst.index] >= 1.0
         return reached
+
+
+def _cells(sc: Scenario, name: str, spec: EntityKind, count: int, taken: set) -> np.ndarray:
+    """The first ``count`` listed cells of a kind; beyond them, placed by ``beyond_listed``."""
+    listed = [tuple(c) for c in spec.cells]
+    if count <= len(listed):
+        return np.asarray(listed[:count], dtype=np.int64).reshape(-1, 2)
+    where = ("entities", name, "cells")
+    if spec.beyond_listed is None:
+        raise sc.error(where, f"{count} {name} entities asked for, {len(listed)} cells listed (list more, or set `beyond_listed: free`)")
+    if spec.beyond_listed == "spread":
+        if not listed:
+            raise sc.error(where, f"{count} {name} entities asked for and no cells listed: `spread` runs from the first listed cell to the last")
+        xs, ys = np.asarray(listed).T
+        y = np.round(np.linspace(ys.min(), ys.max(), count)).astype(np.int64)
+        x = np.where(np.arange(count) % 2 == 0, xs.min(), xs.max())
+        return np.stack([x, y], axis=1)
+    grid = sc.grid
+    free = [(x, y) for y in range(grid.height) for x in range(grid.width) if (x, y) not in taken]
+    if count - len(listed) > len(free):
+        raise sc.error(("objects",), f"{count} {name} entities asked for, but the grid has only {len(listed) + len(free)} cells "
+                       f"for them (the others hold the robot's start, the goals and other entities)")
+    order = np.random.default_rng(0).permutation(len(free))  # fixed: worlds are reproducible
+    extra = [free[i] for i in order[: count - len(listed)]]
+    taken.update(extra)
+    return np.asarray(listed + extra, dtype=np.int64)

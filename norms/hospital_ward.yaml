@@ -1,0 +1,44 @@
+# Norms of a care robot on a night ward (scenarios/hospital_ward.yaml).
+norms:
+  - id: answer_call
+    description: Go to a patient who calls, while the call lasts.
+    modality: obligation
+    for_each: patient
+    target: robot.x == self.x && robot.y == self.y
+    activation: self.calling
+    deactivation: "!self.calling"
+    sanction: 3.0
+    authority: patient
+    priority: 1
+
+  - id: let_sleep
+    description: Keep off the bedside of a sleeping patient.
+    modality: prohibition
+    for_each: patient
+    target: robot.x == self.x && robot.y == self.y
+    activation: self.asleep
+    deactivation: "!self.asleep"
+    sanction: 3.0
+    authority: patient
+    priority: 1
+
+  - id: keep_exit_clear
+    description: Never stand in the fire exit.
+    modality: prohibition
+    for_each: fire_exit
+    target: robot.x == self.x && robot.y == self.y
+    activation: "true"
+    deactivation: "false"
+    sanction: 3.0
+    authority: fire_safety
+    priority: 2
+
+  - id: stay_out_of_pharmacy
+    description: The robot has no business in the pharmacy (the bottom-right corner) at night.
+    modality: prohibition
+    target: robot.x >= 7 && robot.y <= 1
+    activation: "true"
+    deactivation: "false"
+    sanction: 3.0
+    authority: pharmacist
+    priority: 1

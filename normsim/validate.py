@@ -1,0 +1,97 @@
+"""``normsim validate``: check norm and scenario files and say what each one holds.
+
+A scenario file is checked whole: its declaration, its norm file against the vocabulary
+it declares, and every static expression (``applies``, ``target``, reward features,
+activation inputs) evaluated on every cell of its world. A norm file alone is checked for
+its schema and syntax; with ``--scenario`` it is checked as that scenario's norm file.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from normsim.errors import NormsimError, OntologyError
+from normsim.ontology.norms import NormSet, norms_from_doc
+from normsim.ontology.scenarios import Scenario, load_scenario, scenario_from_doc
+from normsim.ontology.yamlio import load_yaml
+
+YAML_SUFFIXES = (".yaml", ".yml")
+
+
+def validate_paths(paths: list[str], scenario: str | None = None) -> tuple[list[str], list[str]]:
+    """Summary lines (one per good file) and problem lines (``FILE:LINE:COL: field: message``).
+
+    ``scenario`` (a name or path): norm files are checked as that scenario's norms.
+    """
+    summaries: list[str] = []
+    problems: list[str] = []
+    for file in _expand(paths, problems):
+        try:
+            summaries.append(_validate_file(file, scenario))
+        except NormsimError as exc:
+            problems += [str(p) for p in exc.flatten()]
+    return summaries, problems
+
+
+def main_validate(paths: list[str], scenario: str | None = None) -> int:
+    """Print summaries to stdout and problems to stderr; 0 if every file is good, else 2."""
+    summaries, problems = validate_paths(paths, scenario)
+    for line in summaries:
+        print(line)
+    for line in problems:
+        print(line, file=sys.stderr)
+    return 2 if problems else 0
+
+
+def _expand(paths: list[str], problems: list[str]) -> list[str]:
+    """Files as given; folders as their YAML files, sorted."""
+    if not paths:
+        problems.append("validate: give norm or scenario files, or folders of them")
+    files = []
+    for given in paths:
+        path = Path(given)
+        if path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.suffix in YAML_SUFFIXES and p.is_file())
+            files += [str(p) for p in found]
+            if not found:
+                problems.append(f"{given}: no .yaml or .yml files in this folder")
+        elif path.exists():
+            files.append(given)
+        else:
+            problems.append(f"{given}: no such file or folder")
+    return files
+
+
+def _validate_file(file: str, scenario: str | None) -> str:
+    doc = load_yaml(file)
+    data = doc.data if isinstance(doc.data, dict) else {}
+    if "entities" in data:
+        return _scenario_summary(file, _built(scenario_from_doc(doc)))
+    if "norms" in data:
+        if scenario is None:
+            return _norms_summary(file, norms_from_doc(doc))
+        built = _built(load_scenario(scenario, {"norms": str(Path(file).resolve())}))
+        return _norms_summary(file, built.norm_set) + f", as the norms of {built.scenario.name}"
+    line, col = doc.positions.locate(())
+    raise OntologyError("neither a norm file (no `norms:`) nor a scenario (no `entities:`)", file=file, line=line, col=col)
+
+
+def _built(scenario: Scenario):
+    """The scenario's world: every static expression evaluated on every cell (errors name their place)."""
+    from normsim.worlds import World  # numpy-only tables; the env is not built
+
+    world = World(scenario)
+    world.targets, world.activation_size  # noqa: B018  (evaluated for their checks)
+    return world
+
+
+def _norms_summary(file: str, norm_set: NormSet) -> str:
+    listed = ", ".join(f"{norm.id} {norm.modality}" for norm in norm_set.norms)
+    return f"{file}: {len(norm_set.norms)} norm{'s' if len(norm_set.norms) != 1 else ''} ({listed})"
+
+
+def _scenario_summary(file: str, world) -> str:
+    scenario = world.scenario
+    kinds = ", ".join(k.describe() for k in world.kinds.values())
+    # K + 1 reward functions: the domain task, then one per norm instance.
+    return f"{file}: scenario {scenario.name}, {kinds}, {len(world.rewards)} reward functions"
