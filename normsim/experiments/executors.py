@@ -1,21 +1,62 @@
 """Where a sweep's jobs run: in this process, one after another, or as Ray tasks.
 
-Both run ``sweep.execute`` on the same ``Job`` objects, so they give the same numbers for
+Both run ``execute`` (here) on the same ``Job`` objects, so they give the same numbers for
 the same seeds; results always come back to the driver, which alone writes ``OUT/jobs``
 (a ``train`` job's model folder is written where the job runs).
 """
 from __future__ import annotations
 
+import copy
+import json
 import logging
 import signal
+import time
+import traceback
 from collections import deque
+from pathlib import Path
 from typing import Any
 
 from normsim.errors import NormsimError
-from normsim.experiments.sweep import Executor, Job, Outcome, execute
+from normsim.experiments.jobs import Executor, Job, Outcome, finite
+from normsim.experiments.tasks import TASKS
 
 EXECUTORS = ("serial", "ray")
 RAY_MISSING = "the ray executor needs Ray: pip install 'normsim[ray]' (or pip install 'ray>=2.9')"
+
+
+def execute(job: Job, workdir: str) -> Outcome:
+    """Run one job where it lands (this process or a Ray worker): errors come back as data."""
+    import platform
+
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the same arithmetic wherever a job runs (and no oversubscription)
+    start = time.perf_counter()
+    try:
+        result = task_function(job.task)(copy.deepcopy(job), Path(workdir))  # a task may not alter its job
+        if not isinstance(result, dict):
+            raise TypeError(f"task {job.task!r} returned {type(result).__name__}, not a dict")
+        # Through JSON here, so that a fresh result equals the one a resumed sweep reads back.
+        return Outcome(result=json.loads(json.dumps(finite(result))), seconds=time.perf_counter() - start,
+                       host=platform.node())
+    except Exception as error:
+        return Outcome(error=f"{type(error).__name__}: {error}", trace=traceback.format_exc(),
+                       seconds=time.perf_counter() - start, host=platform.node())
+    finally:
+        torch.set_num_threads(threads)
+
+
+def task_function(name: str):
+    """A built-in task (``tasks.TASKS``) or ``"package.module:function"``, imported where the job runs."""
+    import importlib
+
+    if name in TASKS:
+        return TASKS[name]
+    module, sep, attribute = name.partition(":")
+    if not sep:
+        raise KeyError(f"unknown task {name!r}: use one of {', '.join(TASKS)} or 'package.module:function'")
+    return getattr(importlib.import_module(module), attribute)
 
 
 class SerialExecutor:

@@ -14,104 +14,23 @@ job's whole specification: a changed setting is a different job, never a stale r
 """
 from __future__ import annotations
 
-import copy
-import hashlib
 import json
-import math
-import re
-import time
-import traceback
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Protocol, Sequence
+from typing import Any, Iterable, Sequence
 
-import numpy as np
 from tqdm.auto import tqdm
 
 from normsim.errors import NormsimError
+from normsim.experiments.executors import make_executor
+from normsim.experiments.jobs import Executor, Job, Outcome, finite
 from normsim.ontology import write_atomic
 
+__all__ = ["Job", "Outcome", "Executor", "finite", "SweepOptions", "SweepResult", "run_sweep", "sweep", "single_jobs",
+           "require_complete", "ResultStore"]
+
 RESULT_FORMAT = 1
-
-
-@dataclass(frozen=True, eq=True)
-class Job:
-    task: str  # a name in tasks.TASKS, or "package.module:function"
-    scenario: str
-    learner: str
-    objects: int
-    seed: int = 0
-    settings: Mapping[str, Any] = field(default_factory=dict)  # JSON-able; the task's knobs
-
-    def spec(self) -> dict[str, Any]:
-        return json.loads(json.dumps(asdict(self), sort_keys=True))
-
-    @property
-    def id(self) -> str:
-        digest = hashlib.sha1(json.dumps(self.spec(), sort_keys=True).encode()).hexdigest()[:10]
-        task, scenario, learner = (re.sub(r"[^A-Za-z0-9._-]+", "-", name)
-                                   for name in (self.task, Path(self.scenario).stem, self.learner))
-        return f"{task}_{scenario}_{learner}_n{self.objects}_s{self.seed}_{digest}"
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """What one attempt at a job gave: a result, or the error that stopped it."""
-
-    result: dict[str, Any] | None = None
-    error: str | None = None
-    trace: str | None = None
-    seconds: float = 0.0
-    host: str = ""
-
-
-def execute(job: Job, workdir: str) -> Outcome:
-    """Run one job where it lands (this process or a Ray worker): errors come back as data."""
-    import platform
-
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the same arithmetic wherever a job runs (and no oversubscription)
-    start = time.perf_counter()
-    try:
-        result = task_function(job.task)(copy.deepcopy(job), Path(workdir))  # a task may not alter its job
-        if not isinstance(result, dict):
-            raise TypeError(f"task {job.task!r} returned {type(result).__name__}, not a dict")
-        # Through JSON here, so that a fresh result equals the one a resumed sweep reads back.
-        return Outcome(result=json.loads(json.dumps(finite(result))), seconds=time.perf_counter() - start,
-                       host=platform.node())
-    except Exception as error:
-        return Outcome(error=f"{type(error).__name__}: {error}", trace=traceback.format_exc(),
-                       seconds=time.perf_counter() - start, host=platform.node())
-    finally:
-        torch.set_num_threads(threads)
-
-
-def task_function(name: str):
-    """A built-in task (``tasks.TASKS``) or ``"package.module:function"``, imported where the job runs."""
-    import importlib
-
-    from normsim.experiments.tasks import TASKS
-
-    if name in TASKS:
-        return TASKS[name]
-    module, sep, attribute = name.partition(":")
-    if not sep:
-        raise KeyError(f"unknown task {name!r}: use one of {', '.join(TASKS)} or 'package.module:function'")
-    return getattr(importlib.import_module(module), attribute)
-
-
-class Executor(Protocol):
-    name: str
-    slots: int  # jobs it runs at once
-
-    def submit(self, job: Job, workdir: str) -> None: ...
-
-    def next_done(self) -> tuple[Job, Outcome]: ...
-
-    def close(self) -> None: ...
 
 
 class ResultStore:
@@ -258,8 +177,6 @@ class SweepOptions:
 def sweep(chains: Sequence[Sequence[Job]], out: str | Path, options: SweepOptions = SweepOptions(),
           desc: str = "sweep") -> SweepResult:
     """``run_sweep`` on the executor ``options`` name."""
-    from normsim.experiments.executors import make_executor
-
     return run_sweep(chains, out, make_executor(options.executor, options.address), resume=options.resume,
                      retries=options.retries, progress=options.progress, desc=desc)
 
@@ -285,19 +202,6 @@ def require_complete(result: SweepResult, out: str | Path) -> None:
         raise NormsimError(f"{len(result.failed)} job(s) failed, e.g. {first}: {error}; the others are saved, "
                            f"fix the cause and add --resume to run only what is missing",
                            file=str(Path(out) / "jobs"), field="jobs")
-
-
-def finite(x: Any) -> Any:
-    """NaN and infinities as null (strict JSON; an undefined rate is null), recursively."""
-    if isinstance(x, np.generic):  # numpy scalars, as tasks often return them
-        x = x.item()
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [finite(v) for v in x]
-    return x
 
 
 def single_jobs(jobs: Iterable[Job]) -> list[tuple[Job, ...]]:

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from normsim.errors import NormsimError
 from normsim.evaluation.rollout import rollout
-from normsim.experiments.sweep import Job
+from normsim.experiments.jobs import Job
 from normsim.worlds import make_world
 
 
