@@ -204,3 +204,19 @@ def test_registry() -> None:
     assert issubclass(CNIRL, Learner) and CNIRL.description
     with pytest.raises(ValueError, match="cnirl"):
         get_learner("no-such-learner")
+
+
+def test_a_misshapen_optimizer_state_is_refused_at_load(small) -> None:
+    """torch loads an Adam moment of the wrong shape and fails only at the next step: CNIRL refuses it."""
+    learner = CNIRL(small.problem, seed=0)
+    learner.setup(small.demos)
+    learner.train_step()
+    state = learner.state_dict()
+    moments = state["optimizer"]["state"][0]
+    moments["exp_avg"] = moments["exp_avg"].reshape(-1)[:-1]
+    fresh = CNIRL(small.problem, seed=0)
+    fresh.setup(small.demos)
+    before = fresh.theta.detach().clone()
+    with pytest.raises(ValueError, match="exp_avg"):
+        fresh.load_state_dict(state)
+    assert torch.equal(fresh.theta, before)  # refused before anything was loaded

@@ -75,6 +75,7 @@ from torch import Tensor
 from normsim.demos import Demonstrations
 from normsim.errors import NormsimError
 from normsim.learners.base import Learner, demonstration_arrays
+from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
 from normsim.planning import SolveRecord, SparseTransitions, boltzmann_policy, masked_logits
 from normsim.worlds.tabular import LearningProblem
 
@@ -602,10 +603,7 @@ class AugmentedLearner(Learner):
         if state.get("format") != self.STATE_FORMAT or state.get("version") != self.STATE_VERSION:
             raise ValueError(f"not a {self.STATE_FORMAT} v{self.STATE_VERSION} state "
                              f"(format={state.get('format')!r}, version={state.get('version')!r})")
-        theirs, ours = _comparable(state["hyperparameters"]), _comparable(self.hyperparameters)
-        if theirs != ours:
-            diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
-            raise ValueError(f"state was saved with other hyperparameters: {', '.join(diff)}")
+        check_hyperparameters(state["hyperparameters"], self.hyperparameters)
         cm = state["context_model"]
         model = ContextModel(cm["values"].numpy().astype(np.float32), cm["transitions"].numpy().astype(np.float64),
                              cm["counts"].numpy().astype(np.int64))
@@ -676,26 +674,9 @@ class LinearContextRewardLearner(AugmentedLearner):
             raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit {tuple(self.theta.shape)}")
         with torch.no_grad():
             self.theta.copy_(state["theta"])
+        check_optimizer_state(self._optimizer, state["optimizer"])
         self._optimizer.load_state_dict(state["optimizer"])
         warm = state["warm_start"]
         self._record = SolveRecord(V=maybe_clone(warm["V"]), adjoint=maybe_clone(warm.get("adjoint")))
         self._eval_cache = None
 
-
-def _comparable(h: dict) -> dict:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in h.items()}
-
-
-def clone_tree(x: Any) -> Any:
-    """A deep copy of tensors inside dicts / lists (optimiser states), for state dicts."""
-    if isinstance(x, Tensor):
-        return x.detach().clone()
-    if isinstance(x, dict):
-        return {k: clone_tree(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return type(x)(clone_tree(v) for v in x)
-    return x
-
-
-def maybe_clone(t: Tensor | None) -> Tensor | None:
-    return None if t is None else t.detach().clone()

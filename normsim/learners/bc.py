@@ -14,7 +14,6 @@ went and guesses elsewhere, which is what IRL is meant to beat.
 """
 from __future__ import annotations
 
-import copy
 from typing import Any, ClassVar
 
 import numpy as np
@@ -23,6 +22,7 @@ from torch import Tensor
 
 from normsim.demos import Demonstrations
 from normsim.learners.base import Learner, demonstration_arrays
+from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree
 from normsim.worlds.tabular import LearningProblem
 
 STATE_FORMAT = "normsim.bc"
@@ -125,7 +125,7 @@ class BehaviouralCloning(Learner):
             "hyperparameters": _plain(self.hyperparameters),
             "seed": self.seed, "iteration": self.iteration,
             "net": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
-            "optimizer": copy.deepcopy(self._optimizer.state_dict()),
+            "optimizer": clone_tree(self._optimizer.state_dict()),
             "generator": self._generator.get_state(),
             "mean": self._mean.clone(), "std": self._std.clone(), "fitted": self._fitted,
         }
@@ -133,10 +133,9 @@ class BehaviouralCloning(Learner):
     def load_state_dict(self, state: dict) -> None:
         if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
             raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r})")
-        mine = _plain(self.hyperparameters)
-        if _plain(state["hyperparameters"]) != mine:
-            raise ValueError(f"state was saved with other hyperparameters: {state['hyperparameters']} != {mine}")
+        check_hyperparameters(state["hyperparameters"], self.hyperparameters)
         self.net.load_state_dict(state["net"])
+        check_optimizer_state(self._optimizer, state["optimizer"])
         self._optimizer.load_state_dict(state["optimizer"])
         self._generator.set_state(state["generator"])
         self.seed, self.iteration = int(state["seed"]), int(state["iteration"])

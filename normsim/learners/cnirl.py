@@ -36,7 +36,7 @@ Cost (no Python loop over states, actions, reward functions or steps in ``train_
 """
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -44,6 +44,8 @@ from torch import Tensor
 
 from normsim.demos import Demonstrations
 from normsim.learners.base import Learner, demonstration_arrays
+from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
+from normsim.ontology.norms import modality_sign
 from normsim.planning import DeterministicTransitions, SolveRecord, masked_logits, mixed_q_T, soft_value_iteration, step_index
 from normsim.worlds.tabular import LearningProblem
 
@@ -60,7 +62,8 @@ def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
     norm; the activation network then picks it), so a map labelled ``serve_guest[0]``
     may show another guest. The world knows better: the domain task uses the shared
     features, a norm instance the shared ones and its own entity's; and the modality
-    gives the sign its entity weights start from (+ obligation, - prohibition).
+    gives the sign its entity weights start from (+ obligation, - prohibition), read from
+    the norm file (``RewardSpec.modality``): information the baselines are not given.
     Returns ``mask [K+1, D]`` (1 allowed, 0 fixed at zero) and ``prior [K+1, D]``.
     """
     n_features = problem.mdp.n_features
@@ -69,12 +72,11 @@ def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
     if len(problem.feature_entities) != n_features:  # a problem without entity structure
         return mask, prior
     entity = np.array([-1 if e is None else e for e in problem.feature_entities])
-    sign = {"obligation": 1.0, "prohibition": -1.0}
     for k, spec in enumerate(problem.rewards):
         own = entity == (-1 if spec.entity is None else spec.entity)
         mask[k] = (entity == -1) | own
         if spec.entity is not None:
-            prior[k, own] = 0.5 * sign.get(spec.modality or "", 0.0)
+            prior[k, own] = 0.5 * (modality_sign(spec.modality) if spec.modality else 0)
     return mask, prior
 
 
@@ -291,7 +293,7 @@ class CNIRL(Learner):
     # --- checkpoints -----------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
-        clone = lambda t: None if t is None else t.detach().clone()  # noqa: E731
+        clone = maybe_clone
         return {
             "format": STATE_FORMAT,
             "version": STATE_VERSION,
@@ -301,7 +303,7 @@ class CNIRL(Learner):
             "iteration": self.iteration,
             "theta": clone(self.theta),
             "alpha": {k: clone(v) for k, v in self.alpha.state_dict().items()},
-            "optimizer": _clone_tree(self._optimizer.state_dict()),
+            "optimizer": clone_tree(self._optimizer.state_dict()),
             "generator": self._generator.get_state(),
             "input_mean": clone(self._input_mean),
             "input_std": clone(self._input_std),
@@ -313,12 +315,10 @@ class CNIRL(Learner):
     def load_state_dict(self, state: dict) -> None:
         if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
             raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r}, version={state.get('version')!r})")
-        theirs, ours = _comparable(state["hyperparameters"]), _comparable(self.hyperparameters)
-        if theirs != ours:
-            diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
-            raise ValueError(f"state was saved with other hyperparameters: {', '.join(diff)}")
+        check_hyperparameters(state["hyperparameters"], self.hyperparameters)
         if tuple(state["theta"].shape) != tuple(self.theta.shape):
             raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit this problem's {tuple(self.theta.shape)}")
+        check_optimizer_state(self._optimizer, state["optimizer"])  # before anything is changed
         with torch.no_grad():
             self.theta.copy_(state["theta"])
         self.alpha.load_state_dict(state["alpha"])
@@ -328,27 +328,10 @@ class CNIRL(Learner):
         self._input_mean, self._input_std = state["input_mean"].clone(), state["input_std"].clone()
         self._normaliser_fitted = bool(state["normaliser_fitted"])
         warm = state["warm_start"]
-        self._record = SolveRecord(V=_maybe_clone(warm["V"]), adjoint=_maybe_clone(warm["adjoint"]))
-        self._previous_V = _maybe_clone(warm["previous_V"])
-        self._previous_adjoint = _maybe_clone(warm["previous_adjoint"])
+        self._record = SolveRecord(V=maybe_clone(warm["V"]), adjoint=maybe_clone(warm["adjoint"]))
+        self._previous_V = maybe_clone(warm["previous_V"])
+        self._previous_adjoint = maybe_clone(warm["previous_adjoint"])
         self._eval_cache = None
         if self._demos is not None:  # re-standardise the demos with the loaded normaliser
             self._demos["inputs_T"] = (self._demos["raw_inputs_T"] - self._input_mean[:, None]) / self._input_std[:, None]
 
-
-def _maybe_clone(t: Tensor | None) -> Tensor | None:
-    return None if t is None else t.detach().clone()
-
-
-def _clone_tree(x: Any) -> Any:
-    if isinstance(x, Tensor):
-        return x.detach().clone()
-    if isinstance(x, dict):
-        return {k: _clone_tree(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return type(x)(_clone_tree(v) for v in x)
-    return x
-
-
-def _comparable(h: dict) -> dict:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in h.items()}

@@ -18,6 +18,11 @@ Modality = Literal["obligation", "prohibition", "permission"]
 MODALITIES: tuple[str, ...] = get_args(Modality)
 _SHORT_MODALITY = {"O": "obligation", "F": "prohibition", "P": "permission"}
 _SIGN = {"obligation": 1, "prohibition": -1, "permission": 0}
+
+
+def modality_sign(modality: str) -> int:
+    """The sign a modality gives its sanction: +1 obligation, -1 prohibition, 0 permission (long or short name)."""
+    return _SIGN[_SHORT_MODALITY.get(modality, modality)]
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
 
 # Expression fields of a norm: (static, result types). Static ones are evaluated once per robot cell.
@@ -93,7 +98,7 @@ class Norm(FrozenModel):
     @property
     def sign(self) -> int:
         """+1 for an obligation, -1 for a prohibition, 0 for a permission."""
-        return _SIGN[self.modality]
+        return modality_sign(self.modality)
 
 
 class NormSet(FrozenModel):
