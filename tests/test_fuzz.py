@@ -1128,9 +1128,6 @@ def test_regression_train_config_is_checked(small, tmp_path):
         assert caught.value.field == field
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError,
-                   reason="known issue in normsim/learners/cnirl.py (owned elsewhere): load_state_dict accepts an "
-                          "optimiser state of the wrong shape, which fails only at the next train_step")
 def test_known_issue_misshapen_optimizer_state_is_refused_at_load(small, tmp_path):
     model = tmp_path / "model"
     shutil.copytree(small["model"], model)
