@@ -2,7 +2,7 @@
 
     python benchmarks/cnirl_iteration.py [--guests 1 2 5 10 20] [--iterations 50] [--warmup 20] [--threads 1]
 
-A cocktail-party-sized synthetic problem per N (tests/synthetic.py): a 15 x 15 grid, 5
+A cocktail-party-sized synthetic problem per N (normsim.testing.make_synthetic): a 15 x 15 grid, 5
 actions, phi = [at goal, at guest 1..N], K + 1 = 1 + 2N reward functions (domain, help and
 avoid per guest), 200 demonstrations of at most 40 steps from (4, 0), activation input 2
 per guest, gamma 0.95, beta 5. ``measure(problem, demos, iterations)`` takes any
@@ -37,12 +37,11 @@ from typing import Any
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))  # tests/synthetic.py: the generator shared with the tests
 
-from normsim.demos import Demonstrations  # noqa: E402
-from normsim.learners.cnirl import CNIRL  # noqa: E402
-from normsim.worlds.tabular import LearningProblem  # noqa: E402
-from synthetic import make_synthetic  # noqa: E402
+from normsim.demos import Demonstrations
+from normsim.learners.cnirl import CNIRL
+from normsim.testing import make_synthetic  # the generator shared with the tests
+from normsim.worlds.tabular import LearningProblem
 
 OUTPUT = ROOT / "benchmarks" / "results" / "cnirl_iteration.json"
 

@@ -9,7 +9,7 @@ from normsim.learners import Learner, available_learners, get_learner
 from normsim.learners.cnirl import CNIRL
 from normsim.planning import boltzmann_log_probs, mixed_q
 
-from synthetic import make_synthetic
+from normsim.testing import make_synthetic
 
 
 @pytest.fixture(scope="module")

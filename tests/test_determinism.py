@@ -19,10 +19,10 @@ import torch
 
 from normsim.cli import main as cli_main
 from normsim.demos import load_demonstrations
+from normsim.testing import tensors_equal
 from normsim.training import TrainConfig, train
 from normsim.worlds import make_world
 from small_world import write_small_party
-from test_interruption import tensors_equal
 
 
 def run_cli(*argv) -> None:

@@ -21,6 +21,7 @@ import torch
 from normsim.cli import main as cli_main
 from normsim.learners.cnirl import CNIRL
 from normsim.demos import load_demonstrations
+from normsim.testing import tensors_equal
 from normsim.training import TrainConfig, load_model, train
 from normsim.worlds import make_world
 from small_world import write_small_party
@@ -30,23 +31,6 @@ ITERATIONS = 400  # long enough that a signal lands before the end (an iteration
 
 def run_cli(*argv: str) -> int:
     return cli_main([str(a) for a in argv])
-
-
-def tensors_equal(a, b, path: str = "") -> list[str]:
-    """Where two checkpoint trees differ (empty when every tensor and value is identical)."""
-    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
-        same = isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape \
-            and torch.equal(a, b)
-        return [] if same else [path]
-    if isinstance(a, dict) and isinstance(b, dict):
-        if a.keys() != b.keys():
-            return [f"{path} keys"]
-        return [d for k in a for d in tensors_equal(a[k], b[k], f"{path}.{k}")]
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        if len(a) != len(b):
-            return [f"{path} length"]
-        return [d for i, (x, y) in enumerate(zip(a, b)) for d in tensors_equal(x, y, f"{path}[{i}]")]
-    return [] if a == b else [path]
 
 
 def checkpoint(folder: Path) -> dict:

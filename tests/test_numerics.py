@@ -28,7 +28,7 @@ from normsim.training import TrainConfig, train
 from normsim.worlds import make_world
 from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
 from small_world import SMALL_PARTY, ROOT, write_small_party
-from synthetic import make_synthetic
+from normsim.testing import make_synthetic
 
 BETAS = (0.1, 5.0, 50.0, 200.0)
 _SLOW = os.environ.get("NORMSIM_FUZZ_PROFILE", "") == "slow"

@@ -1,4 +1,6 @@
-"""A synthetic LearningProblem and Demonstrations whose expert *is* the CNIRL model.
+"""Test helpers shared by the tests and the benchmarks (``normsim.testing``).
+
+``make_synthetic``: a synthetic LearningProblem and Demonstrations whose expert *is* the CNIRL model.
 
 A square grid (states ``y * size + x``; actions right, left, up, down, stay; moves off the
 grid unavailable; the goal terminal and absorbing), N guests whose context is a random
@@ -9,6 +11,8 @@ for norms in ``("help",)`` or ``("help", "avoid")``. The expert acts Boltzmann o
 ``Qbar = sum_k w_k(s, c) Q*_k`` with known ``theta`` and a known activation ``w``: help
 the nearest wanting guest, and (with "avoid") avoid every guest that does not want,
 weighted equally with the domain task. Used by tests and by benchmarks/cnirl_iteration.py.
+
+``tensors_equal``: where two checkpoint trees differ (exact comparison, for resume tests).
 """
 from __future__ import annotations
 
@@ -184,3 +188,20 @@ def _sample(truth: Synthetic, n_episodes: int, max_steps: int, flip: float, rng:
         scenario="synthetic",
         seed=seed,
     )
+
+
+def tensors_equal(a, b, path: str = "") -> list[str]:
+    """Where two checkpoint trees differ (empty when every tensor and value is identical)."""
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        same = isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape \
+            and torch.equal(a, b)
+        return [] if same else [path]
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() != b.keys():
+            return [f"{path} keys"]
+        return [d for k in a for d in tensors_equal(a[k], b[k], f"{path}.{k}")]
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) != len(b):
+            return [f"{path} length"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in tensors_equal(x, y, f"{path}[{i}]")]
+    return [] if a == b else [path]
