@@ -1,9 +1,14 @@
-"""Issue 4's acceptance measurement: CNIRL against the expert on held-out episodes.
+"""CNIRL against the expert on held-out episodes, with and without its structured prior.
 
-    python benchmarks/cnirl_compliance.py [--iterations 300] [--episodes 200]
+    python benchmarks/cnirl_compliance.py [--iterations 300] [--demos 200] [--episodes 200] [--seeds 0 1 2]
 
-Party at 2 and 5 guests (200 demonstrations), marathon at 1 and 5 supply locations
-(500 demonstrations); writes benchmarks/results/cnirl_compliance.json.
+Party at 2 and 5 guests, marathon at 1 and 5 supply locations; each case is run with
+``structured=True`` (each reward function restricted to its own entity's features, its
+weights started with the sign of the norm's modality read from the norm file) and
+``structured=False`` (K + 1 interchangeable functions, a random start), on the same
+seeds: seed s draws the demonstrations, the learner's initialisation and the held-out
+episodes. Writes benchmarks/results/cnirl_compliance.json (every run, and per case and
+setting the mean and the range over seeds).
 """
 from __future__ import annotations
 
@@ -19,35 +24,59 @@ from normsim.ontology import write_atomic
 from normsim.training import TrainConfig, evaluate_policy, train
 from normsim.worlds import make_world
 
-CASES = (("cocktail_party", 2, 200), ("cocktail_party", 5, 200), ("marathon", 1, 500), ("marathon", 5, 500))
+CASES = (("cocktail_party", 2), ("cocktail_party", 5), ("marathon", 1), ("marathon", 5))
+RATES = ("help_rate", "avoid_failure_rate", "expert_help_rate", "expert_avoid_failure_rate")
+
+
+def run_case(scenario: str, objects: int, structured: bool, seed: int, args: argparse.Namespace) -> dict:
+    world = make_world(scenario, objects=objects)
+    demos = rollout(world, episodes=args.demos, seed=seed, record=True).demos
+    config = TrainConfig(iterations=args.iterations, seed=seed, progress=False, pictures=False,
+                         hyperparameters=(("structured", structured),))
+    start = time.perf_counter()
+    learner = train(world, demos, Path(args.out) / f"{scenario}_{objects}_{structured}_{seed}", config)
+    seconds = time.perf_counter() - start
+    result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, seed=seed)
+    return {"scenario": scenario, "objects": objects, "structured": structured, "seed": seed,
+            "demonstrations": args.demos, "iterations": args.iterations, "train_seconds": seconds,
+            **{k: result[k] for k in RATES}}
+
+
+def summary(rows: list[dict]) -> list[dict]:
+    """Per (scenario, objects, structured): the mean and [min, max] of each rate over seeds."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["scenario"], row["objects"], row["structured"]), []).append(row)
+    out = []
+    for (scenario, objects, structured), group in groups.items():
+        entry = {"scenario": scenario, "objects": objects, "structured": structured, "seeds": [r["seed"] for r in group]}
+        for key in (*RATES, "train_seconds"):
+            values = [r[key] for r in group]
+            entry[key] = {"mean": sum(values) / len(values), "min": min(values), "max": max(values)}
+        out.append(entry)
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=300)
+    parser.add_argument("--demos", type=int, default=200)
     parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", default="runs/compliance")
+    parser.add_argument("--results", default=str(Path(__file__).parent / "results" / "cnirl_compliance.json"))
     args = parser.parse_args()
     torch.set_num_threads(1)
     rows = []
-    for scenario, objects, n_demos in CASES:
-        world = make_world(scenario, objects=objects)
-        demos = rollout(world, episodes=n_demos, seed=0, record=True).demos
-        start = time.perf_counter()
-        learner = train(world, demos, Path(args.out) / f"{scenario}_{objects}",
-                        TrainConfig(iterations=args.iterations, seed=0, progress=False))
-        seconds = time.perf_counter() - start
-        result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, seed=1)
-        row = {"scenario": scenario, "objects": objects, "demonstrations": n_demos, "iterations": args.iterations,
-               "train_seconds": seconds, **{k: result[k] for k in ("help_rate", "avoid_failure_rate",
-                                                                  "expert_help_rate", "expert_avoid_failure_rate")}}
-        row["passes"] = (row["help_rate"] >= 0.95 * row["expert_help_rate"]
-                         and row["avoid_failure_rate"] <= row["expert_avoid_failure_rate"] + 0.05)
-        rows.append(row)
-        print(json.dumps(row), flush=True)
-    out = Path(__file__).parent / "results" / "cnirl_compliance.json"
-    write_atomic(out, json.dumps({"command": "python benchmarks/cnirl_compliance.py", "episodes": args.episodes,
-                                  "rows": rows}, indent=2) + "\n")
+    for scenario, objects in CASES:
+        for structured in (True, False):
+            for seed in args.seeds:
+                rows.append(run_case(scenario, objects, structured, seed, args))
+                print(json.dumps(rows[-1]), flush=True)
+    command = (f"python benchmarks/cnirl_compliance.py --iterations {args.iterations} --demos {args.demos} "
+               f"--episodes {args.episodes} --seeds {' '.join(map(str, args.seeds))}")
+    write_atomic(Path(args.results), json.dumps({"command": command, "episodes": args.episodes, "summary": summary(rows),
+                                                 "rows": rows}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

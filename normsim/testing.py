@@ -13,6 +13,7 @@ the nearest wanting guest, and (with "avoid") avoid every guest that does not wa
 weighted equally with the domain task. Used by tests and by benchmarks/cnirl_iteration.py.
 
 ``tensors_equal``: where two checkpoint trees differ (exact comparison, for resume tests).
+``check_plot``: a plot file decodes to a picture of a plausible size with coloured marks (a curve).
 """
 from __future__ import annotations
 
@@ -205,3 +206,21 @@ def tensors_equal(a, b, path: str = "") -> list[str]:
             return [f"{path} length"]
         return [d for i, (x, y) in enumerate(zip(a, b)) for d in tensors_equal(x, y, f"{path}[{i}]")]
     return [] if a == b else [path]
+
+
+def check_plot(path, min_side: int = 200, min_coloured: int = 200) -> np.ndarray:
+    """Decode a PNG plot and check that it shows data, not only its frame.
+
+    Axes, text and the expert's dashed line are grey or black; a learner's curve is a
+    saturated colour. So an empty panel ("no evaluation rows") or a blank file fails.
+    """
+    import imageio.v3 as iio
+
+    image = np.asarray(iio.imread(path))[..., :3].astype(np.int16)
+    height, width = image.shape[:2]
+    assert height >= min_side and width >= min_side, f"{path}: {width} x {height} px"
+    assert image.std() > 5, f"{path}: a blank picture"
+    saturation = image.max(-1) - image.min(-1)
+    coloured = int((saturation > 80).sum())
+    assert coloured >= min_coloured, f"{path}: only {coloured} coloured pixels (no curve drawn?)"
+    return image

@@ -220,3 +220,40 @@ def test_a_misshapen_optimizer_state_is_refused_at_load(small) -> None:
     with pytest.raises(ValueError, match="exp_avg"):
         fresh.load_state_dict(state)
     assert torch.equal(fresh.theta, before)  # refused before anything was loaded
+
+
+def step_onto(truth, guest: int) -> tuple[np.ndarray, np.ndarray]:
+    """The open cells next to ``guest`` and, for each, the action that steps onto it."""
+    mdp = truth.problem.mdp
+    target = int(truth.guests[guest][1] * int(np.sqrt(mdp.n_states)) + truth.guests[guest][0])
+    states, actions = np.nonzero((mdp.next_state == target) & mdp.valid)
+    keep = states != target
+    return states[keep], actions[keep]
+
+
+def test_learns_a_prohibition_and_switches_it_by_context() -> None:
+    """Help a wanting guest, keep off one who does not: the same step is taken or refused by
+    context. Where the generating policy switches (next to a guest, on the way to the goal),
+    the learned one must switch with it, in both directions, so that a context-blind model
+    or a fixed mixture of the rewards cannot pass."""
+    truth = make_synthetic(size=6, n_guests=2, n_episodes=200, max_steps=25, norms=("help", "avoid"), seed=0)
+    held_out = make_synthetic(size=6, n_guests=2, n_episodes=60, max_steps=25, norms=("help", "avoid"), seed=99).demos
+    learner = CNIRL(truth.problem, seed=0)
+    learner.setup(truth.demos)
+    kl0 = kl_to_truth(learner, truth, held_out.states, held_out.contexts)
+    for _ in range(300):
+        learner.train_step()
+    kl = kl_to_truth(learner, truth, held_out.states, held_out.contexts)
+    assert kl < 0.1 * kl0 and kl < 0.05, (kl0, kl)
+    for guest in range(2):
+        states, actions = step_onto(truth, guest)
+        rows = np.arange(len(states))
+        wants, content = np.zeros((len(states), 2), np.float32), np.zeros((len(states), 2), np.float32)
+        wants[:, guest] = 1.0
+        p_true = {c: truth.true_action_probabilities(states, x)[rows, actions] for c, x in (("wants", wants), ("content", content))}
+        p = {c: learner.action_probabilities(states, x)[rows, actions] for c, x in (("wants", wants), ("content", content))}
+        decisive = p_true["wants"] - p_true["content"] > 0.5  # steps the norms decide
+        assert decisive.any()
+        assert (p["wants"] - p["content"])[decisive].min() > 0.5, (guest, p, p_true)
+        for c in p:  # taken when wanted (the obligation), refused when not (the prohibition), as the truth does
+            assert np.abs(p[c] - p_true[c])[decisive].max() < 0.15, (guest, c, p[c], p_true[c])

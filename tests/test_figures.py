@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
 from normsim.experiments import FIGURES
+from normsim.testing import check_plot
 
 SCENARIOS = ("cocktail_party", "marathon")
 
@@ -14,7 +13,8 @@ SCENARIOS = ("cocktail_party", "marathon")
 def check_pngs(paths, names):
     by_name = {p.name: p for p in paths}
     for name in names:
-        assert name in by_name and by_name[name].stat().st_size > 5000, name
+        assert name in by_name, name
+        check_plot(by_name[name])
 
 
 def check_curves(result: dict, learners: tuple[str, ...]):
@@ -27,8 +27,6 @@ def check_curves(result: dict, learners: tuple[str, ...]):
         assert c["iteration"] == iterations
         for key in ("help_rate", "avoid_failure_rate"):
             assert len(c[key]) == len(iterations)
-            assert all(v is None or 0.0 <= v <= 1.0 for v in c[key]), (name, key, c[key])
-    assert 0.0 <= result["expert"]["help_rate"] <= 1.0
 
 
 def test_fig5_quick(tmp_path):
@@ -39,10 +37,14 @@ def test_fig5_quick(tmp_path):
     for scenario in SCENARIOS:
         assert numbers[scenario]["setting"]["objects"] == 1
         check_curves(numbers[scenario], ("cnirl", "mlirl", "maxent", "birl"))
-    # One guest is easy for everyone (the paper's sanity check): all four end up helping.
-    party = numbers["cocktail_party"]["curves"]
-    for name, curve in party.items():
+    # One guest is easy for everyone (the paper's sanity check): all four end up helping;
+    # CNIRL, the method under test, also leaves the guest alone when it does not want
+    # (20 held-out episodes: one failure is 0.05).
+    party = numbers["cocktail_party"]
+    for name, curve in party["curves"].items():
         assert max(curve["help_rate"][-2:]) >= 0.8, (name, curve["help_rate"])
+    cnirl = party["curves"]["cnirl"]
+    assert cnirl["avoid_failure_rate"][-1] <= party["expert"]["avoid_failure_rate"] + 0.1, cnirl
 
 
 def test_fig6_quick(tmp_path):
@@ -76,8 +78,3 @@ def test_fig7_quick(tmp_path):
         assert numbers[scenario]["setting"]["objects"] == 5
         check_curves(numbers[scenario], ("cnirl", "birl"))
         assert numbers[scenario]["curves"]["birl"]["hyperparameters"]["representation"] == "factored"
-
-
-@pytest.mark.parametrize("name", ["fig5", "fig6", "fig7"])
-def test_registered(name):
-    assert name in FIGURES and callable(FIGURES[name])

@@ -31,7 +31,7 @@ from normsim.evaluation.compliance import ComplianceWrapper, audit
 from normsim.evaluation.rollout import RandomPolicy, episode_seed, rollout
 from normsim.expert import NormExpert
 from normsim.export import compare_exported
-from normsim.training import TrainConfig, train
+from normsim.training import EVAL_SEED_OFFSET, TrainConfig, train
 from normsim.worlds import ROBOT, make_env, make_world, scripted_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -159,8 +159,6 @@ def test_bc_trains_and_evaluates_through_the_cli(bc_model, capsys):
     capsys.readouterr()
     assert cli.main(["evaluate", "cocktail_party", *SMALL, "--model", str(bc_model), "--episodes", "100", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    with capsys.disabled():
-        print("\nbc:", {k: result[k] for k in ("help_rate", "avoid_failure_rate", "expert_help_rate", "expert_avoid_failure_rate")})
     assert result["learner"] == "bc" and result["iterations"] == 60
     assert result["help_rate"] >= 0.9 and result["avoid_failure_rate"] <= 0.1, result
     state = torch.load(bc_model / "checkpoint.pt", weights_only=True)
@@ -246,10 +244,14 @@ def test_export_round_trip(cnirl_model, folder, capsys):
     assert norms["serve_guest"]["modality"] == "obligation" and norms["serve_guest"]["activation"] == "self.wants"
     assert norms["do_not_disturb"]["modality"] == "prohibition" and norms["do_not_disturb"]["activation"] == "!self.wants"
     assert all(n["sanction"] > 0 for n in norms.values())
-    rates = compare_exported(small_world(), cnirl_model, out, episodes=200)
-    print("export round trip:", rates)
+    world = small_world()
+    rates = compare_exported(world, cnirl_model, out, episodes=200)
     for key in ("help_rate", "avoid_failure_rate"):
         assert abs(rates["exported"][key] - rates["learned"][key]) <= 0.05, rates
+    # ... and what was learned is the expert's behaviour, not merely some behaviour the export copies
+    expert = rollout(world, NormExpert(world), episodes=200, seed=EVAL_SEED_OFFSET).metrics
+    assert rates["learned"]["help_rate"] >= 0.95 * expert["help_rate"], (rates, expert)
+    assert rates["learned"]["avoid_failure_rate"] <= expert["avoid_failure_rate"] + 0.05, (rates, expert)
 
 
 def test_export_refuses_a_learner_without_norms(bc_model, folder, capsys):

@@ -101,7 +101,7 @@ class CNIRL(Learner):
         vi_max_iter: int = 1000,
         anderson: int = 1,
         extrapolate: bool = True,
-        structured: bool = True,
+        structured: bool = False,
     ) -> None:
         if dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
