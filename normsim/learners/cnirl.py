@@ -12,6 +12,11 @@ Model
   where ``Q*_k`` is the log-mean-exp soft value iteration of ``R_k`` (``normsim.planning``):
   one batched solve over ``[K+1, S, A]`` per iteration, warm-started from the last one,
   never a solve over states x contexts -- the linear-in-norms cost of the paper.
+* ``structured`` (default False): with True, each reward function may use only the shared
+  features and its own entity's, and starts with the sign of its norm's modality, read from
+  the norm file (``reward_structure``) -- information the baselines do not get. Off by
+  default: over 3 seeds (benchmarks/results/cnirl_compliance.json) it left avoid failure at
+  0.039 against the expert's 0.002 at 5 guests (0.006 without it), help unchanged.
 * Maximum likelihood: mean per-step log-likelihood over every demonstration step, plus
   ``l2 * sum ||W||^2`` over the network's weight matrices (not biases, not theta); Adam
   with separate learning rates for theta and the network. Gradients are autograd's, with

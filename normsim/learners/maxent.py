@@ -1,4 +1,9 @@
-"""Maximum-entropy IRL (Ziebart et al. 2008) on the context-augmented MDP.
+"""A MaxEnt-style feature-matching learner on the context-augmented MDP (``maxent``).
+
+Not Ziebart et al.'s (2008) finite-horizon algorithm: its policy is the *stationary*
+discounted soft-optimal one (the infinite-horizon soft value iteration, the same policy at
+every step), and only the visitation is counted over a finite horizon. It fits the
+reward by matching feature expectations, as MaxEnt IRL does.
 
 One linear reward per context, ``R(s, c) = theta[c] . phi(s)`` (``normsim.learners.augmented``).
 Each ``train_step``:
@@ -9,13 +14,14 @@ Each ``train_step``:
 2. expected state-context visitation by forward propagation over a finite horizon ``H``
    from the demonstrations' empirical initial distribution ``d_0``:
    ``d_{t+1}(x') = sum_{x, a} d_t(x) pi(a | x) P(x' | x, a)`` (one adjoint product of the
-   transitions per step), ``mu = sum_{t < H} gamma^t d_t``;
+   transitions per step), ``mu = sum_{t < H} w_t d_t``;
 3. the gradient ``beta * (empirical - expected)`` feature expectations, ``phi(s) (x) onehot(c)``
    contracted with the visitation, and an Adam step (ascent).
 
-Conventions (the same on both sides of the gradient): visitation is discounted by
-``gamma^t`` (the policy is the discounted soft-optimal one, as in maximum-causal-entropy
-IRL with discounting); an episode that reached a terminal cell keeps being counted there
+Conventions (the same on both sides of the gradient): each step's weight ``w_t`` is 1 by
+default (``discount_visitation=False``: every demonstrated step counts alike), or
+``gamma^t`` with ``discount_visitation=True`` (as in maximum-causal-entropy IRL with
+discounting); an episode that reached a terminal cell keeps being counted there
 (absorbing, context frozen, as in the augmented MDP) until ``H``; ``H`` defaults to the
 longest demonstration plus one. The reported ``log_likelihood`` is the demonstrations'
 mean per-step log-likelihood under ``pi``, for comparison with the other learners.
@@ -35,7 +41,7 @@ from normsim.worlds.tabular import LearningProblem
 
 class MaxEntIRL(LinearContextRewardLearner):
     name: ClassVar[str] = "maxent"
-    description: ClassVar[str] = "Maximum-entropy IRL on the context-augmented MDP (visitation matching, one reward per context)"
+    description: ClassVar[str] = "MaxEnt-style IRL on the context-augmented MDP (stationary discounted policy, feature matching, one reward per context)"
     STATE_FORMAT: ClassVar[str] = "normsim.maxent"
 
     def __init__(self, problem: LearningProblem, *, horizon: int | None = None, discount_visitation: bool = False,
