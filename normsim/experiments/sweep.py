@@ -20,12 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from tqdm.auto import tqdm
 
 from normsim.errors import NormsimError
 from normsim.experiments.executors import make_executor
 from normsim.experiments.jobs import Executor, Job, Outcome, finite
 from normsim.ontology import write_atomic
+from normsim.progress import progress as progress_bar
 
 __all__ = ["Job", "Outcome", "Executor", "finite", "SweepOptions", "SweepResult", "run_sweep", "sweep", "single_jobs",
            "require_complete", "ResultStore"]
@@ -111,8 +111,8 @@ def run_sweep(chains: Sequence[Sequence[Job]], out: str | Path, executor: Execut
         if position < len(chain):
             ready.append((c, position))
     attempts: dict[str, int] = {}
-    bar = tqdm(total=total, initial=len(result.resumed), desc=f"{desc} [{executor.name}]", unit="job",
-               disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(total=total, initial=len(result.resumed), desc=f"{desc} [{executor.name}]", unit="job",
+                       disable=not progress, dynamic_ncols=True)
     running: dict[str, tuple[int, int]] = {}
 
     def show() -> None:
