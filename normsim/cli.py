@@ -171,7 +171,7 @@ def cmd_learners(args: argparse.Namespace) -> int:
 
 
 def cmd_quickstart(args: argparse.Namespace) -> int:
-    """The small end-to-end job of README's first command."""
+    """The small end-to-end job of README's first command: what it did, what the numbers mean, what next."""
     from normsim.demos import save_demonstrations
     from normsim.evaluation.rollout import LearnerPolicy, rollout
     from normsim.training import TrainConfig, evaluate_policy, train
@@ -182,13 +182,25 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     print(f"1/3 expert demonstrations: {args.demos} episodes of the cocktail party with 2 guests")
     demos = rollout(world, episodes=args.demos, seed=0, record=True, progress=True).demos
     save_demonstrations(demos, out / "demos.npz")
-    print(f"2/3 CNIRL, {args.iterations} iterations")
-    learner = train(world, demos, out / "model", TrainConfig(iterations=args.iterations, seed=0))
-    print(f"3/3 evaluation on {args.episodes} held-out episodes")
+    eval_every = max(1, args.iterations // 6)  # a few points on training_curve.png
+    print(f"2/3 CNIRL, {args.iterations} iterations (evaluated every {eval_every} on 30 episodes)")
+    learner = train(world, demos, out / "model", TrainConfig(iterations=args.iterations, seed=0, eval_every=eval_every,
+                                                             eval_episodes=30))
+    print(f"3/3 evaluation on {args.episodes} held-out episodes (never seen in training)")
     result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, seed=1)
     _print_rates("cnirl", result)
     _print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
-    print(f"pictures and checkpoint in {out / 'model'}")
+    print("  help: of the times a guest wanted a drink, the share the robot served (higher is better)")
+    print("  avoid-failure: the share of guests the robot disturbed while they wanted to be left alone (lower is better)")
+    print("  the expert's rates are the bar: a good learner is close to them")
+    print(f"pictures in {out / 'model'}:")
+    for picture in sorted((out / "model").glob("*.png")):
+        print(f"  {picture}")
+    model = out / "model"
+    print("next:")
+    print(f"  normsim evaluate cocktail_party --objects 2 --model {model} --episodes 200   # more held-out episodes")
+    print(f"  normsim export-norms cocktail_party --objects 2 --model {model} --out {out / 'learned.yaml'}   # what it learned, as a norm file")
+    print(f"  normsim reproduce fig4 --quick --out {out / 'fig4'}   # the paper's Fig. 4, small")
     return 0
 
 
