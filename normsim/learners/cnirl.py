@@ -12,6 +12,11 @@ Model
   where ``Q*_k`` is the log-mean-exp soft value iteration of ``R_k`` (``normsim.planning``):
   one batched solve over ``[K+1, S, A]`` per iteration, warm-started from the last one,
   never a solve over states x contexts -- the linear-in-norms cost of the paper.
+* ``structured`` (default False): with True, each reward function may use only the shared
+  features and its own entity's, and starts with the sign of its norm's modality, read from
+  the norm file (``reward_structure``) -- information the baselines do not get. Off by
+  default: over 3 seeds (benchmarks/results/cnirl_compliance.json) it left avoid failure at
+  0.039 against the expert's 0.002 at 5 guests (0.006 without it), help unchanged.
 * Maximum likelihood: mean per-step log-likelihood over every demonstration step, plus
   ``l2 * sum ||W||^2`` over the network's weight matrices (not biases, not theta); Adam
   with separate learning rates for theta and the network. Gradients are autograd's, with
@@ -36,7 +41,7 @@ Cost (no Python loop over states, actions, reward functions or steps in ``train_
 """
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -44,6 +49,8 @@ from torch import Tensor
 
 from normsim.demos import Demonstrations
 from normsim.learners.base import Learner, demonstration_arrays
+from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
+from normsim.ontology.norms import modality_sign
 from normsim.planning import DeterministicTransitions, SolveRecord, masked_logits, mixed_q_T, soft_value_iteration, step_index
 from normsim.worlds.tabular import LearningProblem
 
@@ -60,7 +67,8 @@ def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
     norm; the activation network then picks it), so a map labelled ``serve_guest[0]``
     may show another guest. The world knows better: the domain task uses the shared
     features, a norm instance the shared ones and its own entity's; and the modality
-    gives the sign its entity weights start from (+ obligation, - prohibition).
+    gives the sign its entity weights start from (+ obligation, - prohibition), read from
+    the norm file (``RewardSpec.modality``): information the baselines are not given.
     Returns ``mask [K+1, D]`` (1 allowed, 0 fixed at zero) and ``prior [K+1, D]``.
     """
     n_features = problem.mdp.n_features
@@ -69,12 +77,11 @@ def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
     if len(problem.feature_entities) != n_features:  # a problem without entity structure
         return mask, prior
     entity = np.array([-1 if e is None else e for e in problem.feature_entities])
-    sign = {"obligation": 1.0, "prohibition": -1.0}
     for k, spec in enumerate(problem.rewards):
         own = entity == (-1 if spec.entity is None else spec.entity)
         mask[k] = (entity == -1) | own
         if spec.entity is not None:
-            prior[k, own] = 0.5 * sign.get(spec.modality or "", 0.0)
+            prior[k, own] = 0.5 * (modality_sign(spec.modality) if spec.modality else 0)
     return mask, prior
 
 
@@ -99,7 +106,7 @@ class CNIRL(Learner):
         vi_max_iter: int = 1000,
         anderson: int = 1,
         extrapolate: bool = True,
-        structured: bool = True,
+        structured: bool = False,
     ) -> None:
         if dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
@@ -291,7 +298,7 @@ class CNIRL(Learner):
     # --- checkpoints -----------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
-        clone = lambda t: None if t is None else t.detach().clone()  # noqa: E731
+        clone = maybe_clone
         return {
             "format": STATE_FORMAT,
             "version": STATE_VERSION,
@@ -301,7 +308,7 @@ class CNIRL(Learner):
             "iteration": self.iteration,
             "theta": clone(self.theta),
             "alpha": {k: clone(v) for k, v in self.alpha.state_dict().items()},
-            "optimizer": _clone_tree(self._optimizer.state_dict()),
+            "optimizer": clone_tree(self._optimizer.state_dict()),
             "generator": self._generator.get_state(),
             "input_mean": clone(self._input_mean),
             "input_std": clone(self._input_std),
@@ -313,12 +320,10 @@ class CNIRL(Learner):
     def load_state_dict(self, state: dict) -> None:
         if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
             raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r}, version={state.get('version')!r})")
-        theirs, ours = _comparable(state["hyperparameters"]), _comparable(self.hyperparameters)
-        if theirs != ours:
-            diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
-            raise ValueError(f"state was saved with other hyperparameters: {', '.join(diff)}")
+        check_hyperparameters(state["hyperparameters"], self.hyperparameters)
         if tuple(state["theta"].shape) != tuple(self.theta.shape):
             raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit this problem's {tuple(self.theta.shape)}")
+        check_optimizer_state(self._optimizer, state["optimizer"])  # before anything is changed
         with torch.no_grad():
             self.theta.copy_(state["theta"])
         self.alpha.load_state_dict(state["alpha"])
@@ -328,27 +333,10 @@ class CNIRL(Learner):
         self._input_mean, self._input_std = state["input_mean"].clone(), state["input_std"].clone()
         self._normaliser_fitted = bool(state["normaliser_fitted"])
         warm = state["warm_start"]
-        self._record = SolveRecord(V=_maybe_clone(warm["V"]), adjoint=_maybe_clone(warm["adjoint"]))
-        self._previous_V = _maybe_clone(warm["previous_V"])
-        self._previous_adjoint = _maybe_clone(warm["previous_adjoint"])
+        self._record = SolveRecord(V=maybe_clone(warm["V"]), adjoint=maybe_clone(warm["adjoint"]))
+        self._previous_V = maybe_clone(warm["previous_V"])
+        self._previous_adjoint = maybe_clone(warm["previous_adjoint"])
         self._eval_cache = None
         if self._demos is not None:  # re-standardise the demos with the loaded normaliser
             self._demos["inputs_T"] = (self._demos["raw_inputs_T"] - self._input_mean[:, None]) / self._input_std[:, None]
 
-
-def _maybe_clone(t: Tensor | None) -> Tensor | None:
-    return None if t is None else t.detach().clone()
-
-
-def _clone_tree(x: Any) -> Any:
-    if isinstance(x, Tensor):
-        return x.detach().clone()
-    if isinstance(x, dict):
-        return {k: _clone_tree(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return type(x)(_clone_tree(v) for v in x)
-    return x
-
-
-def _comparable(h: dict) -> dict:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in h.items()}
