@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from normsim.evaluation.rollout import LearnerPolicy, rollout
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 from normsim.training import TrainConfig, evaluate_policy, train
 from normsim.worlds import make_world
 

@@ -28,7 +28,6 @@ import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -40,6 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # tests/synthetic.py: the generator shared with the tests
 
 from normsim.demos import Demonstrations  # noqa: E402
+from normsim.files import write_atomic  # noqa: E402
 from normsim.learners.cnirl import CNIRL  # noqa: E402
 from normsim.worlds.tabular import LearningProblem  # noqa: E402
 from synthetic import make_synthetic  # noqa: E402
@@ -361,18 +361,6 @@ def measure_loop(problem: LearningProblem, demos: Demonstrations, iterations: in
 # --- the run -----------------------------------------------------------------------------------------
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _machine() -> dict[str, Any]:
     cpu = platform.processor() or platform.machine()
     try:
@@ -456,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
         "loops": {str(n): loops[n] for n in sorted(loops)},
         "summary": {k: ({str(n): v for n, v in val.items()} if isinstance(val, dict) else val) for k, val in summary.items()},
     }
-    _write_atomic(args.output, json.dumps(result, indent=2, default=float) + "\n")
+    write_atomic(args.output, json.dumps(result, indent=2, default=float) + "\n")
 
     print(f"\nCNIRL seconds per iteration ({_machine()['cpu']}, {torch.get_num_threads()} torch thread(s), "
           f"load {load_before})")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 from normsim.worlds import make_env
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from normsim.experiments import compare
 from normsim.experiments.sweep import SweepOptions
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 
 
 def two_processes(args: argparse.Namespace, root: Path) -> float:

@@ -3,35 +3,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from normsim import cliargs
+from normsim.cliargs import count, output_file, output_folder, print_rates, seed
 from normsim.errors import NormsimError
 
-
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    overrides: dict[str, Any] = {}
-    for item in args.set or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise NormsimError(f"expected KEY=VALUE, got {item!r}", file="<override>", field="--set")
-        overrides[key.strip()] = value
-    if args.objects is not None:
-        overrides["objects"] = args.objects
-    return overrides
-
-
-def _world(args: argparse.Namespace):
-    from normsim.worlds import make_world
-
-    return make_world(args.scenario, **_overrides(args))
-
-
-def _print_rates(label: str, metrics: dict[str, Any]) -> None:
-    fmt = lambda v: "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"  # noqa: E731
-    print(f"{label:>10}: help {fmt(metrics['help_rate'])}  avoid-failure {fmt(metrics['avoid_failure_rate'])}")
+MAX_PROBLEMS = 20  # problems printed per error; the rest are counted
+MAX_LINE = 200  # characters per printed problem (a problem may quote its file)
 
 
 # --- commands -----------------------------------------------------------------
@@ -43,15 +24,19 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from normsim.demos import save_demonstrations
     from normsim.evaluation.rollout import rollout
+    from normsim.provenance import demos_provenance
 
-    world = _world(args)
+    output_file(args.out)
+    world = cliargs.world(args)
     result = rollout(world, episodes=args.episodes, seed=args.seed, record=True, progress=True)
-    save_demonstrations(result.demos, args.out)
+    save_demonstrations(replace(result.demos, provenance=demos_provenance(world)), args.out)
     print(f"{args.out}: {args.episodes} episodes, {result.demos.n_steps} steps of {world.scenario.name} "
           f"({world.n_entities} {world.kind}), seed {args.seed}")
-    _print_rates("expert", result.metrics)
+    print_rates("expert", result.metrics)
     return 0
 
 
@@ -73,30 +58,41 @@ def _robot_policy(spec: str, world):
 def cmd_rollout(args: argparse.Namespace) -> int:
     from normsim.evaluation.rollout import RandomPolicy, rollout
     from normsim.experiments.sweep import finite
+    from normsim.worlds import make_env
 
-    world = _world(args)
+    if args.render:
+        if args.episodes < 1:
+            raise NormsimError("--render needs at least one episode", field="--episodes")
+        output_file(args.render, "--render")
+    world = cliargs.world(args)
+    agents = list(make_env(world).possible_agents)
     robot, humans = None, {}
     for item in args.policy or []:
         agent, sep, spec = item.partition("=")
         if not sep:
-            raise NormsimError(f"expected AGENT=POLICY, got {item!r}", field="--policy")
+            raise NormsimError(f"expected AGENT=POLICY, got {item[:120]!r}", field="--policy")
+        if agent not in agents:
+            raise NormsimError(f"no agent {agent[:60]!r} in this scenario (agents: {', '.join(agents)})", field="--policy")
         if agent == "robot":
             robot = _robot_policy(spec, world)
         elif spec == "random":
             humans[agent] = RandomPolicy()
         elif spec != "scripted":
-            raise NormsimError(f"human agents take 'scripted' or 'random', not {spec!r}", field="--policy")
+            raise NormsimError(f"human agents take 'scripted' or 'random', not {spec[:60]!r}", field="--policy")
     result = rollout(world, robot, episodes=args.episodes, seed=args.seed, humans=humans,
                      render_episodes=1 if args.render else 0, progress=True)
     if args.render:
         from normsim.viz import save_gif
 
-        save_gif(result.frames, args.render)
+        try:
+            save_gif(result.frames, args.render)
+        except OSError as error:
+            raise NormsimError(f"cannot write: {error.strerror or error}", file=args.render, field="--render") from None
     summary = result.summary()
     if args.json:
         print(json.dumps(finite(summary), indent=2))
     else:
-        _print_rates("robot", result.metrics)
+        print_rates("robot", result.metrics)
         for norm_id, row in result.norms.items():
             print(f"  {norm_id:<20} {row['modality']:<12} activated {row['activated']:>5}  "
                   f"fulfilled {row['fulfilled']:>5}  violated {row['violated']:>5}")
@@ -112,28 +108,43 @@ def _hyperparameters(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep:
-            raise NormsimError(f"expected NAME=VALUE, got {item!r}", field="--hp")
-        try:
-            pairs.append((key.strip(), yaml.safe_load(value)))
-        except yaml.YAMLError as error:
-            raise NormsimError(f"{key.strip()}: not a YAML value ({error})", field="--hp") from None
+            raise NormsimError(f"expected NAME=VALUE, got {item[:120]!r}", field="--hp")
+        pairs.append((key.strip(), _hp_value(key.strip(), value)))
     return tuple(pairs)
+
+
+def _hp_value(key: str, text: str) -> Any:
+    """One ``--hp`` value as YAML, through the same safe loader (and limits) as every YAML file."""
+    from normsim.ontology.yamlio import parse_yaml
+
+    try:
+        return parse_yaml(text, file="<--hp>", empty_ok=True).data
+    except NormsimError as error:
+        raise NormsimError(f"{key}: not a YAML value ({error.message})", field="--hp") from None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from normsim.demos import load_demonstrations
-    from normsim.training import TrainConfig, train
+    from normsim.training import TrainConfig, TrainingInterrupted, train
 
-    world = _world(args)
+    if args.resume and args.overwrite:
+        raise NormsimError("--resume continues the model, --overwrite moves it aside: choose one", field="--overwrite")
+    output_folder(args.out)
+    world = cliargs.world(args)
     demos = load_demonstrations(args.demos)
     config = TrainConfig(learner=args.learner, iterations=args.iterations, seed=args.seed, eval_every=args.eval_every,
                          eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
                          hyperparameters=_hyperparameters(args.hp))
     try:
-        learner = train(world, demos, args.out, config, resume=args.resume)
-    except KeyboardInterrupt:
-        print(f"normsim: interrupted; the last complete iteration is saved in {args.out}/checkpoint.pt "
-              f"(continue with --resume)", file=sys.stderr)
+        learner = train(world, demos, args.out, config, resume=args.resume, force=args.force,
+                        if_exists="overwrite" if args.overwrite else "refuse")
+    except TrainingInterrupted as stop:
+        if stop.saved is None:
+            saved = "no checkpoint was saved yet"
+        else:
+            last = "the last complete iteration" if stop.complete else "an earlier iteration"
+            saved = f"{args.out}/checkpoint.pt holds iteration {stop.saved} ({last}; continue with --resume)"
+        print(f"normsim: interrupted; {saved}", file=sys.stderr)
         return 130
     print(f"{args.out}: {learner.name} trained for {learner.iteration} iterations on {demos.n_episodes} demonstrations")
     return 0
@@ -142,17 +153,20 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from normsim.evaluation.rollout import LearnerPolicy
     from normsim.experiments.sweep import finite
-    from normsim.training import evaluate_policy, load_model
+    from normsim.training import evaluate_policy, load_model, scenario_changed
 
-    world = _world(args)
+    world = cliargs.world(args)
     learner = load_model(args.model, world)
+    if scenario_changed(args.model, world):
+        print(f"normsim: note: the scenario or norm files differ from those {args.model} was trained on "
+              f"(--set or edited files); the scores are of the model in this world", file=sys.stderr)
     result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, args.seed, progress=not args.json)
     result = {"learner": learner.name, "iterations": learner.iteration, **result}
     if args.json:
         print(json.dumps(finite(result), indent=2))
     else:
-        _print_rates(learner.name, result)
-        _print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+        print_rates(learner.name, result)
+        print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
     return 0
 
 
@@ -186,8 +200,8 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     learner = train(world, demos, out / "model", TrainConfig(iterations=args.iterations, seed=0))
     print(f"3/3 evaluation on {args.episodes} held-out episodes")
     result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, seed=1)
-    _print_rates("cnirl", result)
-    _print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+    print_rates("cnirl", result)
+    print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
     print(f"pictures and checkpoint in {out / 'model'}")
     return 0
 
@@ -196,11 +210,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from normsim.experiments import FIGURES
 
     if args.figure not in FIGURES:
-        raise NormsimError(f"unknown figure {args.figure!r} (known: {', '.join(FIGURES)})", field="figure")
+        raise NormsimError(f"unknown figure {args.figure[:60]!r} (known: {', '.join(FIGURES)})", field="figure")
+    _sweep_folder(args.out)
     paths = FIGURES[args.figure](Path(args.out), quick=args.quick, options=_sweep_options(args))
     for path in paths:
         print(path)
     return 0
+
+
+def _sweep_folder(out: str) -> None:
+    """A sweep's folder and the folders it writes (``jobs``, ``runs``), checked before the first job."""
+    folder = output_folder(out)
+    for name in ("jobs", "runs"):
+        output_folder(str(folder / name))
 
 
 def _sweep_options(args: argparse.Namespace):
@@ -233,6 +255,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     grid = Grid(scenarios=unique(args.scenario), learners=unique(args.learner), objects=unique(args.objects),
                 seeds=unique(args.seeds), demos=args.demos, iterations=args.iterations, eval_every=args.eval_every,
                 eval_episodes=args.eval_episodes, hyperparameters=hyperparameters)
+    _sweep_folder(args.out)
     paths, result = run(grid, args.out, _sweep_options(args))
     for path in paths:
         print(path)
@@ -256,53 +279,57 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 }
 
 
-def _scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="a scenario name (cocktail_party, marathon) or a scenario file's path")
-    p.add_argument("--objects", type=int, help="number of guests or supply locations")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value, e.g. gamma=0.9")
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line (``normsim: argument --seed: ...``) and exit 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"normsim: {message[:MAX_LINE]} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="normsim", description="Robots that learn social norms from demonstrations.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="normsim", description="Robots that learn social norms from demonstrations.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("validate", help="check norm and scenario files")
     p.add_argument("paths", nargs="+", help="files or folders (every YAML file inside)")
 
     p = sub.add_parser("demos", help="write expert demonstrations")
-    _scenario_args(p)
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    cliargs.scenario_args(p)
+    p.add_argument("--episodes", type=count(1), default=200)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", required=True, help="the .npz file to write")
 
     p = sub.add_parser("rollout", help="run multi-agent episodes with a policy per agent")
-    _scenario_args(p)
+    cliargs.scenario_args(p)
     p.add_argument("--policy", action="append", metavar="AGENT=POLICY",
                    help="robot=expert|random|MODEL_DIR; a human agent =scripted|random")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--episodes", type=count(0), default=100)
+    p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--render", metavar="FILE.gif", help="save the first episode as an animated GIF")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("train", help="fit a learner to demonstrations")
-    _scenario_args(p)
+    cliargs.scenario_args(p)
     p.add_argument("--learner", default="cnirl", help="see `normsim learners`")
     p.add_argument("--demos", required=True, help="a file written by `normsim demos`")
-    p.add_argument("--iterations", type=int, default=300)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="the model folder")
-    p.add_argument("--eval-every", type=int, default=0, metavar="K",
+    p.add_argument("--iterations", type=count(0), default=300)
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--out", required=True, help="the model folder (refused if it holds a model: see --resume, --overwrite)")
+    p.add_argument("--eval-every", type=count(0), default=0, metavar="K",
                    help="every K iterations, score the learned policy beside the expert on held-out episodes")
-    p.add_argument("--eval-episodes", type=int, default=50)
-    p.add_argument("--checkpoint-every", type=int, default=10)
+    p.add_argument("--eval-episodes", type=count(1), default=50)
+    p.add_argument("--checkpoint-every", type=count(1), default=10)
     p.add_argument("--resume", action="store_true", help="continue from the folder's checkpoint")
+    p.add_argument("--overwrite", action="store_true", help="move a model already in --out aside (to OUT.old-TIME), then train")
+    p.add_argument("--force", action="store_true",
+                   help="resume (or train) although demos, scenario or learner settings differ from the recorded ones")
     p.add_argument("--hp", action="append", metavar="NAME=VALUE", help="a learner hyperparameter")
 
     p = sub.add_parser("evaluate", help="score a trained model beside the expert on held-out episodes")
-    _scenario_args(p)
+    cliargs.scenario_args(p)
     p.add_argument("--model", required=True, help="a folder written by `normsim train`")
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--episodes", type=count(1), default=200)
+    p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     from normsim.export import add_export_parser
@@ -326,12 +353,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="train and score learners over scenarios x objects x seeds")
     p.add_argument("--scenario", action="append", required=True, help="repeatable: a scenario name or file")
     p.add_argument("--learner", action="append", required=True, help="repeatable: see `normsim learners`")
-    p.add_argument("--objects", type=int, nargs="+", default=[1], metavar="N")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="SEED")
-    p.add_argument("--demos", type=int, default=100, help="demonstration episodes per job")
-    p.add_argument("--iterations", type=int, default=100)
-    p.add_argument("--eval-every", type=int, default=0, metavar="K", help="0: evaluate after the last iteration only")
-    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--objects", type=count(1), nargs="+", default=[1], metavar="N")
+    p.add_argument("--seeds", type=seed, nargs="+", default=[0], metavar="SEED")
+    p.add_argument("--demos", type=count(1), default=100, help="demonstration episodes per job")
+    p.add_argument("--iterations", type=count(0), default=100)
+    p.add_argument("--eval-every", type=count(0), default=0, metavar="K", help="0: evaluate after the last iteration only")
+    p.add_argument("--eval-episodes", type=count(1), default=50)
     p.add_argument("--hp", action="append", metavar="LEARNER.NAME=VALUE", help="a learner's hyperparameter")
     p.add_argument("--out", required=True)
     _executor_args(p)
@@ -345,7 +372,7 @@ def _executor_args(p: argparse.ArgumentParser) -> None:
                    help="serial: one job after another here; ray: each job a Ray task (pip install 'normsim[ray]')")
     p.add_argument("--address", help="an existing Ray cluster (e.g. auto, or HOST:6379); default: a local Ray")
     p.add_argument("--resume", action="store_true", help="keep the jobs already saved in --out and run the rest")
-    p.add_argument("--retries", type=int, default=2, help="times a failing job is tried again (default 2)")
+    p.add_argument("--retries", type=count(0), default=2, help="times a failing job is tried again (default 2)")
 
 
 def use_threads() -> None:
@@ -362,14 +389,30 @@ def use_threads() -> None:
     torch.set_num_threads(int(os.environ.get("NORMSIM_THREADS", "1")))
 
 
+def report(error: NormsimError) -> str:
+    """The error as ``normsim: ...`` lines: at most MAX_PROBLEMS problems of MAX_LINE characters each
+    (a problem may quote its file: one line of it, cut), then how many more there are."""
+    problems = error.flatten()
+    lines = []
+    for problem in problems[:MAX_PROBLEMS]:
+        text = " ".join(problem.one_line().split())  # one line, whatever the message held
+        lines.append(f"normsim: {text[:MAX_LINE]}{' ...' if len(text) > MAX_LINE else ''}")
+    if len(problems) > MAX_PROBLEMS:
+        lines.append(f"normsim: ... and {len(problems) - MAX_PROBLEMS} more problems")
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as stop:  # a usage error (exit 2, said in one line) or --help (0): a code, as for any command
+        return stop.code if isinstance(stop.code, int) else 2
     if args.command not in {"validate", "learners"}:
         use_threads()
     try:
         return COMMANDS[args.command](args)
     except NormsimError as error:
-        print(f"normsim: {error}", file=sys.stderr)
+        print(report(error), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("normsim: interrupted", file=sys.stderr)

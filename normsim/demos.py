@@ -1,14 +1,16 @@
 """Demonstrations: flat arrays indexed by episode offsets, the data type every learner reads."""
 from __future__ import annotations
 
+import json
 import os
-import tempfile
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from normsim.errors import DemonstrationsError
+from normsim.files import FileRefused, check_regular, write_atomic
 
 
 @dataclass(frozen=True)
@@ -22,6 +24,7 @@ class Demonstrations:
     outcomes: dict[str, np.ndarray] = field(default_factory=dict)  # per-episode scores, [E, N]
     scenario: str = ""  # the resolved scenario, as YAML text
     seed: int = 0
+    provenance: dict = field(default_factory=dict)  # provenance.demos_provenance of the world; {} if unknown
 
     @property
     def n_episodes(self) -> int:
@@ -44,6 +47,7 @@ class Demonstrations:
             outcomes={k: v[chosen] for k, v in self.outcomes.items()},
             scenario=self.scenario,
             seed=self.seed,
+            provenance=self.provenance,
         )
 
 
@@ -54,8 +58,15 @@ class Demonstrations:
 #   contexts float32 [T, C]                actions  int64 [T]
 #   outcome.<name>  bool or number [E, N]  (what scores an episode, per entity)
 #   scenario  the resolved scenario YAML   seed     int64
+#   provenance  (version 2) JSON text: the world's shape and the digest of its scenario and norm files
+# Version 1 files (no provenance) are still read; their shapes are checked, not their origin.
 FORMAT = "normsim.demonstrations"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+# Checked on the zip's directory before anything is decompressed (a small file may unpack to gigabytes).
+MAX_ARCHIVE_BYTES = 256 * 1024 * 1024  # uncompressed, all members together
+MAX_MEMBERS = 256
+MAX_PROVENANCE_CHARS = 10_000
 _STEP_DTYPES = {"offsets": np.int64, "states": np.int64, "contexts": np.float32, "actions": np.int64}
 
 
@@ -67,30 +78,45 @@ def save_demonstrations(demos: Demonstrations, path: str | os.PathLike) -> Path:
         "version": np.array(FORMAT_VERSION, np.int64),
         "scenario": np.array(demos.scenario),
         "seed": np.array(demos.seed, np.int64),
+        "provenance": np.array(json.dumps(demos.provenance, sort_keys=True)),
         **{key: np.asarray(getattr(demos, key), dtype) for key, dtype in _STEP_DTYPES.items()},
         **{f"outcome.{key}": np.asarray(value) for key, value in sorted(demos.outcomes.items())},
     }
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as error:  # an unwritable folder, a file where the folder should be, ...
-        raise DemonstrationsError(f"cannot write here: {error.strerror or error}", file=str(path)) from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException as error:
-        Path(tmp).unlink(missing_ok=True)
-        if isinstance(error, OSError):  # a full disk, a folder by the file's name, ...
-            raise DemonstrationsError(f"cannot write: {error.strerror or error}", file=str(path)) from None
-        raise
+        write_atomic(path, lambda tmp: _savez(tmp, arrays))
+    except OSError as error:  # an unwritable folder, a full disk, a folder by the file's name, ...
+        raise DemonstrationsError(f"cannot write: {error.strerror or error}", file=str(path)) from None
     return path
+
+
+def _savez(path: str, arrays: dict[str, np.ndarray]) -> None:
+    with open(path, "wb") as handle:  # a handle: numpy would append ".npz" to a bare name
+        np.savez_compressed(handle, **arrays)
+
+
+def _check_archive(path: Path) -> None:
+    """The file is a regular file whose zip directory promises bounded sizes (before any unpacking)."""
+    try:
+        check_regular(path, MAX_ARCHIVE_BYTES)
+    except FileRefused as error:
+        raise DemonstrationsError(str(error), file=str(path)) from None
+    try:
+        with zipfile.ZipFile(path) as archive:
+            members = archive.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError) as error:
+        raise DemonstrationsError(f"not a readable .npz archive ({type(error).__name__})", file=str(path)) from None
+    if len(members) > MAX_MEMBERS:
+        raise DemonstrationsError(f"{len(members)} members, more than the {MAX_MEMBERS} allowed", file=str(path))
+    total = sum(member.file_size for member in members)
+    if total > MAX_ARCHIVE_BYTES:
+        raise DemonstrationsError(f"unpacks to {total} bytes, more than the {MAX_ARCHIVE_BYTES} allowed", file=str(path))
 
 
 def load_demonstrations(path: str | os.PathLike) -> Demonstrations:
     """Read and check a demonstrations file; any problem is a DemonstrationsError naming the field."""
     path = Path(path)
     fail = lambda field, message: DemonstrationsError(message, file=str(path), field=field)  # noqa: E731
+    _check_archive(path)
     try:
         with np.load(path, allow_pickle=False) as archive:
             arrays = {key: archive[key] for key in archive.files}
@@ -107,8 +133,10 @@ def load_demonstrations(path: str | os.PathLike) -> Demonstrations:
             raise fail(key, "not a .npy array")
     if arrays["format"].shape != () or str(arrays["format"]) != FORMAT:
         raise fail("format", f"expected {FORMAT!r}, found {arrays['format']!r}")
-    if arrays["version"].shape != () or arrays["version"].dtype.kind not in "iu" or int(arrays["version"]) != FORMAT_VERSION:
-        raise fail("version", f"expected version {FORMAT_VERSION}, found {arrays['version']!r}")
+    version = arrays["version"]
+    if version.shape != () or version.dtype.kind not in "iu" or int(version) not in READABLE_VERSIONS:
+        raise fail("version", f"expected version {' or '.join(map(str, READABLE_VERSIONS))}, found {str(version)[:40]}")
+    provenance = _provenance(arrays, int(version), fail)
     for key, dtype in _STEP_DTYPES.items():
         if arrays[key].dtype != dtype:
             raise fail(key, f"dtype {arrays[key].dtype}, expected {np.dtype(dtype)}")
@@ -131,4 +159,22 @@ def load_demonstrations(path: str | os.PathLike) -> Demonstrations:
     for key, value in outcomes.items():
         if value.ndim != 2 or len(value) != episodes:
             raise fail(f"outcome.{key}", f"must have shape [{episodes}, N], shape {value.shape}")
-    return Demonstrations(offsets, states, contexts, actions, outcomes, str(arrays["scenario"]), int(arrays["seed"]))
+    return Demonstrations(offsets, states, contexts, actions, outcomes, str(arrays["scenario"]), int(arrays["seed"]),
+                          provenance)
+
+
+def _provenance(arrays: dict[str, np.ndarray], version: int, fail) -> dict:
+    if version < 2:
+        return {}
+    value = arrays.get("provenance")
+    if value is None:
+        raise fail("provenance", "missing")
+    if value.shape != () or value.dtype.kind != "U" or len(str(value)) > MAX_PROVENANCE_CHARS:
+        raise fail("provenance", f"must be JSON text of at most {MAX_PROVENANCE_CHARS} characters")
+    try:
+        provenance = json.loads(str(value))
+    except ValueError:
+        raise fail("provenance", "not JSON text") from None
+    if not isinstance(provenance, dict):
+        raise fail("provenance", "must be a JSON object")
+    return provenance

@@ -68,6 +68,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from normsim import cliargs
+from normsim.cliargs import count, output_file, print_rates, scenario_args, seed
 from normsim.errors import NormsimError
 
 if TYPE_CHECKING:  # the rest is imported where it is used: `normsim` builds this parser for every command
@@ -207,7 +209,8 @@ def _cel(fields: list[str], condition: Condition, negate: bool = False) -> str:
 def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, episodes: int = 100, seed: int = 0,
                  threshold: float = 0.5, min_sanction: float = 0.05) -> ExportResult:
     """Write the norm file a trained model amounts to (see the module docstring); atomically."""
-    from normsim.ontology import dump_yaml, write_atomic
+    from normsim.files import write_atomic
+    from normsim.ontology import dump_yaml
     from normsim.training import load_model, read_model_info
     from normsim.worlds import make_world
 
@@ -267,7 +270,7 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     if not norms_out:
         raise NormsimError("the model pays no norm target with either sign: nothing to export", field="--model")
 
-    out_path = Path(out_path)
+    out_path = Path(out_path).absolute()  # the provisional norm file is named to the scenario by absolute path
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out_path.parent) as tmp:  # a provisional file, to build its world
         provisional = Path(tmp) / "norms.yaml"
@@ -347,24 +350,31 @@ def compare_exported(world: World, model_dir: str | Path, norm_file: str | Path,
 
 # --- the command (wired into normsim.cli) ----------------------------------------------------
 def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from normsim.cli import _scenario_args  # here, not at import: cli imports this module
-
     p = subparsers.add_parser("export-norms", help="write a trained model back as a norm file")
-    _scenario_args(p)
+    scenario_args(p)
     p.add_argument("--model", required=True, help="a folder written by `normsim train` (a learner with rewards and activations)")
     p.add_argument("--out", required=True, help="the norm file to write (YAML)")
-    p.add_argument("--episodes", type=int, default=100, help="held-out episodes of the learned policy to fit activations on")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threshold", type=float, default=0.5, help="a status counts as active at this share of the peak pay")
-    p.add_argument("--compare", type=int, default=0, metavar="N",
+    p.add_argument("--episodes", type=count(1), default=100, help="held-out episodes of the learned policy to fit activations on")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--threshold", type=_share, default=0.5, help="a status counts as active at this share of the peak pay")
+    p.add_argument("--compare", type=count(0), default=0, metavar="N",
                    help="then score the exported expert beside the learned policy on N held-out episodes")
     return p
 
 
-def cmd_export_norms(args: argparse.Namespace) -> int:
-    from normsim.cli import _print_rates, _world
+def _share(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text[:40]!r}") from None
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text[:40]}")
+    return value
 
-    world = _world(args)
+
+def cmd_export_norms(args: argparse.Namespace) -> int:
+    output_file(args.out)
+    world = cliargs.world(args)
     result = export_norms(args.model, world, args.out, episodes=args.episodes, seed=args.seed, threshold=args.threshold)
     print(f"{result.path}: {len(result.norms)} norms from {args.model} "
           f"(fitted on {result.steps} held-out steps; log-likelihood of the learned choices {result.fit['calibrated']:.4f}, "
@@ -373,6 +383,6 @@ def cmd_export_norms(args: argparse.Namespace) -> int:
         print(f"  {norm['id']:<20} {norm['modality']:<12} sanction {norm['sanction']:<8g} activation {norm['activation']}")
     if args.compare:
         rates = compare_exported(world, args.model, args.out, args.compare, args.seed)
-        _print_rates("learned", rates["learned"])
-        _print_rates("exported", rates["exported"])
+        print_rates("learned", rates["learned"])
+        print_rates("exported", rates["exported"])
     return 0

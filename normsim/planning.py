@@ -53,6 +53,7 @@ reductions over a small trailing axis are several times slower than over a middl
 """
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Protocol, runtime_checkable
@@ -588,6 +589,21 @@ class _Options:
     max_iter: int
     memory: int
     newton: bool = False
+
+
+# Values are carried as beta * V, and gradients square them (Adam's second moment): past this
+# scale float64 arithmetic overflows long before the 1.8e308 it can hold.
+PLANNING_LIMIT = 1e100
+
+
+def check_planning_scale(max_reward: float, gamma: float, beta: float) -> str | None:
+    """Why soft value iteration at ``beta`` on rewards up to ``max_reward`` (at least 1, as learned
+    rewards are) would overflow, or None: beta * max|R| / (1 - gamma) must stay <= PLANNING_LIMIT."""
+    scale = beta * max(abs(max_reward), 1.0) / (1.0 - gamma)
+    if math.isfinite(scale) and scale <= PLANNING_LIMIT:
+        return None
+    return (f"beta {beta:g} x max|reward| {max(abs(max_reward), 1.0):g} / (1 - gamma {gamma:g}) = {scale:.3g}, "
+            f"more than the {PLANNING_LIMIT:g} allowed")
 
 
 def _effective_tol(tol: float, dtype: torch.dtype) -> float:

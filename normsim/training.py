@@ -2,7 +2,9 @@
 
 A model folder holds:
 
-    model.json        learner name, hyperparameters, seed, the scenario it was trained on
+    model.json        learner name, hyperparameters, seed, the scenario it was trained on, the world's
+                      shape and the digests of the demonstrations, scenario + norm files and learner settings
+    .lock             while a run owns the folder: its pid and host
     checkpoint.pt     the learner's state_dict (written atomically; tensors and plain data only)
     metrics.jsonl     one row per iteration; every ``eval_every`` rows also carry the learned
                       policy's help and avoid-failure rates beside the expert's, on held-out episodes
@@ -12,9 +14,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import signal
-import tempfile
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -25,14 +26,20 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from normsim import provenance
 from normsim.demos import Demonstrations
 from normsim.errors import CheckpointError, DemonstrationsError, NormsimError
 from normsim.evaluation.rollout import LearnerPolicy, rollout
+from normsim.files import FileRefused, folder_lock, lock_holder, read_regular, write_atomic
 from normsim.learners import Learner, get_learner
-from normsim.ontology import write_atomic
 from normsim.worlds import World
 
 MODEL_FORMAT = 1
+MAX_MODEL_JSON_BYTES = 1024 * 1024
+# How train() treats a folder that already holds a model (unless resuming): the library's callers
+# (sweeps, quickstart) reuse their own folders; `normsim train` refuses or moves the old one aside.
+IF_EXISTS = ("reuse", "refuse", "overwrite")
+MODEL_FILES = ("model.json", "checkpoint.pt", "metrics.jsonl")
 # Held-out evaluation episodes use their own seed stream, never the demonstrations'.
 EVAL_SEED_OFFSET = 1_000_003
 
@@ -71,6 +78,35 @@ def check_demonstrations(demos: Demonstrations, world: World, source: str = "dem
         raise DemonstrationsError(f"{message} (made with a different scenario or --objects?)", file=source, field=field)
 
 
+def check_provenance(demos: Demonstrations, world: World, source: str = "demonstrations", force: bool = False) -> None:
+    """Demonstrations must come from this scenario: by name and size always, by the digest of its
+    scenario and norm files unless ``force``. (Files without provenance, version 1, are not checked.)"""
+    recorded = demos.provenance
+    if not recorded:
+        return
+    mismatch = provenance.shape_mismatch(recorded, world)
+    if mismatch:
+        raise DemonstrationsError(f"demonstrations of {mismatch}", file=source, field="provenance")
+    digest = provenance.scenario_digest(world.scenario)
+    if not force and recorded.get("scenario_digest") not in (None, digest):
+        raise DemonstrationsError(f"made with other scenario settings or norm files (digest {recorded['scenario_digest']}, "
+                                  f"this scenario's {digest}); pass --force to train on them anyway",
+                                  file=source, field="scenario_digest")
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped by SIGINT or SIGTERM; ``saved`` is the iteration the checkpoint holds (None: none)."""
+
+    def __init__(self, saved: int | None, complete: bool):
+        super().__init__()
+        self.saved = saved
+        self.complete = complete  # whether the checkpoint holds the last complete iteration
+
+
+class TrainingDiverged(NormsimError):
+    """A non-finite loss, gradient or optimiser state: training stopped, the last good checkpoint kept."""
+
+
 def evaluate_policy(world: World, policy: Any, episodes: int, seed: int, progress: bool = False) -> dict[str, Any]:
     """The policy's and the expert's rates on the same held-out episodes (same human plans)."""
     eval_seed = seed + EVAL_SEED_OFFSET
@@ -95,17 +131,6 @@ def expert_rates(world: World, episodes: int, seed: int) -> dict[str, Any]:
         result = rollout(world, episodes=episodes, seed=seed)
         _EXPERT_RATES[key] = {**result.metrics, "norms": result.norms}
     return _EXPERT_RATES[key]
-
-
-def _save_checkpoint(learner: Learner, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(learner.state_dict(), tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _load_checkpoint(learner: Learner, path: Path) -> None:
@@ -141,6 +166,19 @@ def _non_finite(state: Any, name: str = "") -> list[str]:
     if isinstance(state, (list, tuple)):
         return [bad for i, value in enumerate(state) for bad in _non_finite(value, f"{name}[{i}]")]
     return []
+
+
+def _snapshot(state: Any) -> Any:
+    """A deep copy of a state dict's tensors (they may be the learner's live parameters)."""
+    if isinstance(state, torch.Tensor):
+        return state.detach().clone()
+    if isinstance(state, dict):
+        return {key: _snapshot(value) for key, value in state.items()}
+    if isinstance(state, list):
+        return [_snapshot(value) for value in state]
+    if isinstance(state, tuple):
+        return tuple(_snapshot(value) for value in state)
+    return state
 
 
 def _read_metrics(path: Path, upto: int) -> list[dict]:
@@ -180,40 +218,130 @@ def build_learner(world: World, name: str, seed: int, hyperparameters: dict[str,
     except ValueError as error:
         raise fail("learner", str(error)) from None
     if not isinstance(hyperparameters, dict) or not all(isinstance(k, str) for k in hyperparameters):
-        raise fail("hyperparameters", f"{name}: hyperparameters must map names to values, got {hyperparameters!r}")
+        raise fail("hyperparameters", f"{name}: hyperparameters must map names to values, got {str(hyperparameters)[:120]}")
+    defaults = _defaults(cls)
+    for key, value in hyperparameters.items():
+        problem = _hyperparameter_problem(key, value, defaults[key]) if key in defaults else None
+        if problem:
+            raise fail("hyperparameters", f"{name}: {key}: {problem}")
     try:
         return cls(world.problem(), seed=seed, **hyperparameters)
     except (TypeError, ValueError) as error:  # an unknown name, or a value the learner refuses
         raise fail("hyperparameters", f"{name}: {error}") from None
 
 
+# Hyperparameters are checked against the type of their default in the learner's constructor,
+# and these ranges by name (a learner would otherwise fail deep inside training, or not at all).
+_POSITIVE = ("lr", "tol", "delta", "r_max", "std", "pseudo_count", "max_gib")  # name starts or ends so: > 0
+_AT_LEAST_ONE = ("iter", "size", "states", "step", "rounds", "hidden")  # integers >= 1
+_NON_NEGATIVE = ("l2", "anderson", "pseudo_count")
+
+
+def _defaults(cls: type) -> dict[str, Any]:
+    """Every keyword of the learner's constructors (its own and its bases') with its default."""
+    import inspect
+
+    found: dict[str, Any] = {}
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        for parameter in inspect.signature(init).parameters.values():
+            if parameter.default is not inspect.Parameter.empty:
+                found.setdefault(parameter.name, parameter.default)
+    return found
+
+
+def _hyperparameter_problem(key: str, value: Any, default: Any) -> str | None:
+    """Why ``value`` is no valid ``key`` (whose default is ``default``), or None."""
+    def number_problem(x: Any, integer: bool) -> str | None:
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or (integer and not isinstance(x, int)):
+            return f"must be {'an integer' if integer else 'a number'}, got {str(x)[:40]!r}"
+        if not np.isfinite(x):
+            return f"must be finite, got {x}"
+        if any(key.startswith(w) or key.endswith(w) for w in _AT_LEAST_ONE) and integer and x < 1:
+            return f"must be >= 1, got {x}"
+        if any(key.startswith(w) or key.endswith(w) for w in _POSITIVE) and x <= 0:
+            return f"must be > 0, got {x}"
+        if key in _NON_NEGATIVE and x < 0:
+            return f"must be >= 0, got {x}"
+        return None
+
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else f"must be true or false, got {str(value)[:40]!r}"
+    if isinstance(default, (int, float)):
+        return number_problem(value, integer=isinstance(default, int))
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or not value:
+            return f"must be a non-empty list, got {str(value)[:40]!r}"
+        return next((p for p in (number_problem(v, isinstance(default[0], int) if default else False) for v in value) if p), None)
+    if isinstance(default, str) and not isinstance(value, str):
+        return f"must be text, got {str(value)[:40]!r}"
+    return None
+
+
 def train(world: World, demos: Demonstrations, out: str | Path, config: TrainConfig, resume: bool = False,
-          on_row: Callable[[dict], None] | None = None) -> Learner:
-    """Train ``config.learner`` on ``demos``; writes the model folder ``out`` as it goes."""
+          on_row: Callable[[dict], None] | None = None, *, if_exists: str = "reuse", force: bool = False) -> Learner:
+    """Train ``config.learner`` on ``demos``; writes the model folder ``out`` as it goes, holding its lock.
+
+    ``if_exists`` says what a fresh run does to a folder that already holds a model: ``reuse`` it,
+    ``refuse`` it, or ``overwrite`` it (the old folder is moved aside to ``OUT.old-TIMESTAMP``).
+    ``resume`` continues the folder's checkpoint when the demonstrations, scenario and learner
+    settings are the ones it was trained with (``force``: resume, or train, anyway).
+    """
+    if if_exists not in IF_EXISTS:
+        raise ValueError(f"if_exists must be one of {IF_EXISTS}, got {if_exists!r}")
     _check_config(config)
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CheckpointError("is a file; the model folder must be a folder", file=str(out), field="--out")
+    check_demonstrations(demos, world)
+    check_provenance(demos, world, force=force)
+    hyper = dict(config.hyperparameters)
+    model_file, checkpoint, metrics_file = out / "model.json", out / "checkpoint.pt", out / "metrics.jsonl"
+    saved = read_model_info(out) if resume else None
+    if saved is not None:
+        if saved["learner"] != config.learner or saved["seed"] != config.seed:
+            raise CheckpointError(f"was trained as {saved['learner']} seed {saved['seed']}", file=str(model_file))
+        hyper = hyper or saved["hyperparameters"]  # --resume alone continues with the saved settings
+    digests = {"demos": provenance.demos_digest(demos), "scenario": provenance.scenario_digest(world.scenario),
+               "learner": provenance.learner_digest(config.learner, config.seed, hyper)}
+    forced = _check_resume(saved, world, digests, force, str(model_file)) if saved is not None else []
+    learner = build_learner(world, config.learner, config.seed, hyper, source=str(model_file) if resume else None)
+    if not resume:
+        _claim_folder(out, if_exists)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:  # an unwritable place, or a file by that name
         raise CheckpointError(f"cannot make the model folder: {error.strerror or error}", file=str(out)) from None
-    check_demonstrations(demos, world)
-    hyper = dict(config.hyperparameters)
-    model_file, checkpoint, metrics_file = out / "model.json", out / "checkpoint.pt", out / "metrics.jsonl"
-    if resume:
-        saved = read_model_info(out)
-        if saved["learner"] != config.learner or saved["seed"] != config.seed:
-            raise CheckpointError(f"was trained as {saved['learner']} seed {saved['seed']}", file=str(model_file))
-        hyper = saved["hyperparameters"]
-    learner = build_learner(world, config.learner, config.seed, hyper, source=str(model_file) if resume else None)
-    learner.setup(demos)
-    if resume:
-        _load_checkpoint(learner, checkpoint)
-    info = {"format": MODEL_FORMAT, "learner": config.learner, "seed": config.seed, "hyperparameters": hyper,
-            "scenario": world.scenario.resolved_yaml(), "demonstrations": demos.n_episodes}
-    write_atomic(model_file, json.dumps(info, indent=2) + "\n")
-    rows = _read_metrics(metrics_file, learner.iteration)
-    write_atomic(metrics_file, "".join(json.dumps(r) + "\n" for r in rows))
+    with _owned(out):
+        learner.setup(demos)
+        if resume:
+            _load_checkpoint(learner, checkpoint)
+        info = {"format": MODEL_FORMAT, "learner": config.learner, "seed": config.seed, "hyperparameters": hyper,
+                "scenario": world.scenario.resolved_yaml(), "demonstrations": demos.n_episodes,
+                "shape": provenance.world_shape(world), "digests": digests}
+        if forced or (saved or {}).get("forced"):
+            info["forced"] = sorted(set((saved or {}).get("forced", [])) | set(forced))
+        write_atomic(model_file, json.dumps(info, indent=2) + "\n")
+        rows = _read_metrics(metrics_file, learner.iteration)
+        write_atomic(metrics_file, "".join(json.dumps(r) + "\n" for r in rows))
+        _loop(world, learner, config, checkpoint, metrics_file, on_row, saved=learner.iteration if resume else None)
+        if config.pictures:
+            save_pictures(world, learner, demos, out)
+    return learner
+
+
+def _loop(world: World, learner: Learner, config: TrainConfig, checkpoint: Path, metrics_file: Path,
+          on_row: Callable[[dict], None] | None, saved: int | None) -> None:
+    """The iterations: a row each, a checkpoint every ``checkpoint_every`` and at the end.
+
+    A first SIGINT or SIGTERM stops after the iteration in hand (saved); a second one, which may land
+    inside a step with the parameters half updated, saves the last complete iteration instead. A
+    non-finite loss or state stops training before anything of that iteration reaches a file.
+    """
     policy = LearnerPolicy(learner, world)
+    good, good_iteration = _snapshot(learner.state_dict()), learner.iteration
     bar = tqdm(total=config.iterations, initial=learner.iteration, desc=f"{config.learner}", unit="it",
                disable=not config.progress, dynamic_ncols=True)
     try:
@@ -221,6 +349,8 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
             while learner.iteration < config.iterations:
                 start = time.perf_counter()
                 stats = learner.train_step()
+                state = learner.state_dict()
+                _stop_if_non_finite(stats, state, learner.iteration, saved, checkpoint)
                 row = {"iteration": learner.iteration, **{k: float(v) for k, v in stats.items()},
                        "seconds": time.perf_counter() - start}
                 if config.eval_every and learner.iteration % config.eval_every == 0:
@@ -229,40 +359,113 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
                                                       "expert_avoid_failure_rate")})
                 log.write(json.dumps(row) + "\n")
                 log.flush()
+                good, good_iteration = _snapshot(state), learner.iteration  # complete: its row is written
                 if on_row:
                     on_row(row)
                 bar.set_postfix(loglik=f"{row['log_likelihood']:.4f}", **(
                     {"help": f"{row['help_rate']:.2f}", "avoid_fail": f"{row['avoid_failure_rate']:.2f}"}
                     if "help_rate" in row else {}))
                 bar.update(1)
-                due = learner.iteration % config.checkpoint_every == 0 or learner.iteration == config.iterations
-                if due or interrupted:
-                    _save_checkpoint(learner, checkpoint)
+                last = learner.iteration == config.iterations
+                if last or interrupted or learner.iteration % config.checkpoint_every == 0:
+                    _save_state(good, checkpoint)
+                    saved = good_iteration
                 if interrupted:
-                    raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        # A first Ctrl-C stops after the iteration in hand, saved above. Any other KeyboardInterrupt
-        # (a second Ctrl-C) may land inside a step, with the parameters half updated: saving them would
-        # make --resume diverge, so the checkpoint on disk (the last complete one) is left as it is.
-        bar.close()
+                    raise TrainingInterrupted(saved, complete=True)
+    except TrainingInterrupted:
         raise
-    bar.close()
-    if not checkpoint.exists() or learner.iteration % config.checkpoint_every:
-        _save_checkpoint(learner, checkpoint)
-    if config.pictures:
-        save_pictures(world, learner, demos, out)
-    return learner
+    except KeyboardInterrupt:  # a second signal, inside a step: save the last complete iteration
+        try:
+            if saved != good_iteration:
+                _save_state(good, checkpoint)
+                saved = good_iteration
+        except KeyboardInterrupt:  # a third: the save was abandoned (atomically: the old file stays)
+            raise TrainingInterrupted(saved, complete=False) from None
+        raise TrainingInterrupted(saved, complete=True) from None
+    finally:
+        bar.close()
+    if saved != learner.iteration:
+        _save_state(good, checkpoint)
+
+
+def _stop_if_non_finite(stats: dict[str, Any], state: Any, iteration: int, saved: int | None, checkpoint: Path) -> None:
+    bad = [key for key, value in stats.items() if not np.isfinite(float(value))] + _non_finite(state)
+    if bad:
+        kept = f"the checkpoint keeps iteration {saved}" if saved is not None else "no checkpoint was saved"
+        raise TrainingDiverged(f"training diverged at iteration {iteration}: non-finite {', '.join(bad[:3])}; {kept} "
+                               f"(try a smaller learning rate or beta)", file=str(checkpoint), field=bad[0])
+
+
+def _save_state(state: Any, path: Path) -> None:
+    write_atomic(path, lambda tmp: torch.save(state, tmp))
+
+
+def _check_resume(saved: dict[str, Any], world: World, digests: dict[str, str], force: bool, source: str) -> list[str]:
+    """Refuse to resume on other inputs than the model was trained on; returns what ``force`` let through."""
+    shape = saved.get("shape")
+    mismatch = provenance.shape_mismatch(shape, world) if isinstance(shape, dict) else None
+    if mismatch:
+        raise CheckpointError(f"--resume: the model was trained on {mismatch}", file=source, field="shape")
+    what = {"demos": "demos differ from the ones", "scenario": "the scenario or norm files differ from the ones",
+            "learner": "the learner settings differ from the ones"}
+    recorded = saved.get("digests") if isinstance(saved.get("digests"), dict) else {}
+    forced = []
+    for key, text in what.items():
+        if recorded.get(key) not in (None, digests[key]):
+            if not force:
+                raise CheckpointError(f"--resume: {text} this model was trained on (digest {str(recorded[key])[:16]}, "
+                                      f"now {digests[key]}); pass --force to resume anyway", file=source, field=key)
+            forced.append(key)
+    return forced
+
+
+def _claim_folder(out: Path, if_exists: str) -> None:
+    """A fresh run's folder: free of other runs, and without a model unless ``reuse`` says so."""
+    holder = lock_holder(out) if out.is_dir() else None
+    if holder is not None:
+        raise CheckpointError(f"in use by another run (pid {holder.get('pid')} on {holder.get('host')})",
+                              file=str(out), field="--out")
+    if if_exists == "reuse" or not any((out / name).exists() for name in MODEL_FILES):
+        return
+    if if_exists == "refuse":
+        raise CheckpointError("already holds a model: add --resume to continue it, --overwrite to move it aside "
+                              "and start afresh, or choose another --out", file=str(out), field="--out")
+    aside = out.with_name(f"{out.name}.old-{time.strftime('%Y%m%d-%H%M%S')}")
+    for n in range(1, 1000):
+        if not aside.exists():
+            break
+        aside = out.with_name(f"{out.name}.old-{time.strftime('%Y%m%d-%H%M%S')}-{n}")
+    try:
+        out.rename(aside)
+    except OSError as error:
+        raise CheckpointError(f"cannot move the old model aside: {error.strerror or error}", file=str(out)) from None
+    print(f"normsim: the old model in {out} was moved to {aside}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def _owned(out: Path):
+    """The folder's lock for the run's lifetime (``files.folder_lock``), refusals as CheckpointError."""
+    lock = folder_lock(out)
+    try:
+        lock.__enter__()
+    except FileRefused as error:
+        raise CheckpointError(str(error), file=str(out), field="--out") from None
+    try:
+        yield
+    finally:
+        lock.__exit__(None, None, None)
 
 
 @contextlib.contextmanager
 def _interrupt_between_iterations():
-    """Hold a first SIGINT until the iteration in hand is done; a second one interrupts at once.
+    """Hold a first SIGINT or SIGTERM until the iteration in hand is done; a second one interrupts at once.
 
-    Yields a list that is non-empty once a SIGINT arrived. Outside the main thread, or when SIGINT
-    is not Python's KeyboardInterrupt (ignored, or someone else's handler), nothing changes.
+    Yields a list that is non-empty once a signal arrived. Outside the main thread nothing changes;
+    SIGINT is held only where it is Python's KeyboardInterrupt, SIGTERM only where it has its
+    default action (not ignored, no one else's handler).
     """
     caught: list[int] = []
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    if threading.current_thread() is not threading.main_thread():
         yield caught
         return
 
@@ -271,11 +474,15 @@ def _interrupt_between_iterations():
             raise KeyboardInterrupt
         caught.append(signum)
 
-    signal.signal(signal.SIGINT, hold)
+    defaults = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+    taken = [s for s, default in defaults.items() if signal.getsignal(s) is default]
+    for signum in taken:
+        signal.signal(signum, hold)
     try:
         yield caught
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for signum in taken:
+            signal.signal(signum, defaults[signum])
 
 
 def _check_config(config: TrainConfig) -> None:
@@ -293,12 +500,14 @@ _MODEL_KEYS: dict[str, type] = {"format": int, "learner": str, "seed": int, "hyp
 
 def read_model_info(folder: str | Path) -> dict[str, Any]:
     path = Path(folder) / "model.json"
+    if not path.exists() and not path.is_symlink():
+        raise CheckpointError("not a model folder (no model.json)", file=str(path))
     try:
-        info = json.loads(path.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise CheckpointError("not a model folder (no model.json)", file=str(path)) from None
+        info = json.loads(read_regular(path, MAX_MODEL_JSON_BYTES).decode("utf-8"))
+    except FileRefused as error:
+        raise CheckpointError(str(error), file=str(path)) from None
     except json.JSONDecodeError as error:
-        raise CheckpointError(f"unreadable ({error})", file=str(path), line=error.lineno, col=error.colno) from None
+        raise CheckpointError(f"unreadable ({error.msg})", file=str(path), line=error.lineno, col=error.colno) from None
     except UnicodeDecodeError as error:
         raise CheckpointError(f"not UTF-8 text ({error.reason} at byte {error.start})", file=str(path)) from None
     except OSError as error:
@@ -316,11 +525,22 @@ def read_model_info(folder: str | Path) -> dict[str, Any]:
 
 
 def load_model(folder: str | Path, world: World) -> Learner:
-    """A trained learner, rebuilt on ``world`` (which must match the one it was trained on)."""
+    """A trained learner, rebuilt on ``world`` (which must have the shape of the one it was trained on)."""
     info = read_model_info(folder)
+    shape = info.get("shape")
+    mismatch = provenance.shape_mismatch(shape, world) if isinstance(shape, dict) else None
+    if mismatch:
+        raise CheckpointError(f"the model was trained on {mismatch}", file=str(Path(folder) / "model.json"), field="shape")
     learner = build_learner(world, info["learner"], info["seed"], info["hyperparameters"], source=str(Path(folder) / "model.json"))
     _load_checkpoint(learner, Path(folder) / "checkpoint.pt")
     return learner
+
+
+def scenario_changed(folder: str | Path, world: World) -> bool:
+    """Whether ``world``'s scenario or norm files differ from those the model was trained on (same shape)."""
+    digests = read_model_info(folder).get("digests")
+    recorded = digests.get("scenario") if isinstance(digests, dict) else None
+    return recorded is not None and recorded != provenance.scenario_digest(world.scenario)
 
 
 def save_pictures(world: World, learner: Learner, demos: Demonstrations, out: Path) -> list[Path]:

@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 from normsim.experiments.sweep import Job, SweepOptions, SweepResult, finite, single_jobs, sweep
 from normsim.experiments.tasks import train_job
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 
 COLUMNS = ("scenario", "learner", "objects", "seed", "help_rate", "avoid_failure_rate", "expert_help_rate",
            "expert_avoid_failure_rate", "log_likelihood", "seconds_per_iteration", "status")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from normsim.experiments.fig5 import Comparison, jobs
 from normsim.experiments.sweep import SweepOptions, require_complete, single_jobs, sweep
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 
 CNIRL = {"cnirl": {}}
 FULL = (Comparison("cocktail_party", 2, 200, 300, 10, 200, CNIRL), Comparison("marathon", 5, 500, 300, 10, 200, CNIRL))

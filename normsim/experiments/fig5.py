@@ -22,7 +22,7 @@ from typing import Any
 
 from normsim.experiments.sweep import Job, SweepOptions, SweepResult, finite, require_complete, single_jobs, sweep
 from normsim.experiments.tasks import train_job
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 
 LABELS = {"cnirl": "CNIRL", "mlirl": "MLIRL", "maxent": "MaxEnt IRL", "birl": "BIRL"}
 SCENARIO_TITLES = {"cocktail_party": "cocktail party", "marathon": "marathon"}

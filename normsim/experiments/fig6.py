@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from normsim.experiments.sweep import Job, SweepOptions, SweepResult, require_complete, sweep
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 
 # Series of the figure: label -> (learner, hyperparameters). The baselines use their default
 # (sparse) transitions; the full run adds BIRL on the factored ones (what Fig. 7 runs).

@@ -30,7 +30,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from normsim.errors import NormsimError
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 
 RESULT_FORMAT = 1
 

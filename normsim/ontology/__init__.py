@@ -10,7 +10,8 @@ from normsim.ontology.expressions import (
 from normsim.ontology.norms import Norm, NormSet, load_norms
 from normsim.ontology.scenarios import RewardFeature, Scenario, load_scenario
 from normsim.ontology.validate import main_validate, validate_paths
-from normsim.ontology.yamlio import dump_yaml, write_atomic
+from normsim.files import write_atomic  # re-exported: its home is normsim.files
+from normsim.ontology.yamlio import dump_yaml
 
 __all__ = [
     "WORLDS",

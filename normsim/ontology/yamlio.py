@@ -1,4 +1,4 @@
-"""Safe YAML loading that remembers where every value came from, and atomic writing.
+"""Safe YAML loading that remembers where every value came from.
 
 Nodes are composed (never constructed) first, so that a ``!!python/...`` tag is
 refused before any object exists.
@@ -6,17 +6,19 @@ refused before any object exists.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import yaml
 
 from normsim.errors import OntologyError
+from normsim.files import FileRefused, read_regular
 
 MAX_BYTES = 1024 * 1024
 MAX_NODES = 100_000  # bounds alias expansion ("billion laughs")
+MAX_DEPTH = 64  # nested collections: PyYAML composes recursively, so this is checked on the tokens first
+_OPEN = (yaml.FlowSequenceStartToken, yaml.FlowMappingStartToken, yaml.BlockSequenceStartToken, yaml.BlockMappingStartToken)
+_CLOSE = (yaml.FlowSequenceEndToken, yaml.FlowMappingEndToken, yaml.BlockEndToken)
 
 NodePath = tuple[str | int, ...]
 
@@ -77,17 +79,13 @@ def load_yaml(path: str | os.PathLike[str]) -> YamlDoc:
     """Read a YAML file safely: at most 1 MiB, one document, standard tags only, unique keys."""
     name = str(path)
     try:
-        size = os.stat(path).st_size
-    except OSError as exc:
-        raise OntologyError(f"cannot read file: {exc.strerror}", file=name) from None
-    if size > MAX_BYTES:
-        raise OntologyError(f"file is {size} bytes, more than the 1 MiB allowed", file=name)
+        raw = read_regular(path, MAX_BYTES)  # a FIFO, a device or a symlink loop is refused, not read
+    except FileRefused as exc:
+        raise OntologyError(str(exc).replace(f"the {MAX_BYTES} allowed", "the 1 MiB allowed"), file=name) from None
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise OntologyError(f"file is not UTF-8 text ({exc.reason} at byte {exc.start})", file=name) from None
-    except OSError as exc:
-        raise OntologyError(f"cannot read file: {exc.strerror}", file=name) from None
     return parse_yaml(text, file=name)
 
 
@@ -97,6 +95,7 @@ def parse_yaml(text: str, *, file: str, empty_ok: bool = False) -> YamlDoc:
     try:
         # The reader checks every character as the loader is made: a control character fails here.
         loader = yaml.SafeLoader(text)
+        _check_depth(text, file)
         node = loader.get_single_node()
         if node is None:
             if empty_ok:
@@ -120,6 +119,20 @@ def parse_yaml(text: str, *, file: str, empty_ok: bool = False) -> YamlDoc:
     finally:
         if loader is not None:
             loader.dispose()
+
+
+def _check_depth(text: str, file: str) -> None:
+    """Refuse collections nested deeper than MAX_DEPTH, from the scanner's tokens (no recursion)."""
+    depth = 0
+    for token in yaml.scan(text, Loader=yaml.SafeLoader):
+        if isinstance(token, _OPEN):
+            depth += 1
+            if depth > MAX_DEPTH:
+                mark = token.start_mark
+                raise OntologyError(f"collections nested more than {MAX_DEPTH} deep", file=file,
+                                    line=mark.line + 1, col=mark.column + 1)
+        elif isinstance(token, _CLOSE):
+            depth -= 1
 
 
 class _Walker:
@@ -221,18 +234,3 @@ def _start(node: yaml.Node) -> Pos:
 def dump_yaml(data: Any) -> str:
     """Block-style YAML in the data's own key order."""
     return yaml.safe_dump(data, sort_keys=False, allow_unicode=True, default_flow_style=False)
-
-
-def write_atomic(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` so that readers see the old file or the new one, never half of one."""
-    target = Path(path)
-    fd, temp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temp, target)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise

@@ -28,11 +28,10 @@ a small cache of renderers keyed by layout, so calling it in a loop is as fast.
 from __future__ import annotations
 
 import os
-import tempfile
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -42,6 +41,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 from matplotlib.transforms import Bbox, offset_copy
 
+from normsim.files import write_atomic
+
 __all__ = [
     "Human",
     "STATUS_COLORS",
@@ -50,7 +51,6 @@ __all__ = [
     "render_frame",
     "save_gif",
     "save_png",
-    "atomic_write",
 ]
 
 # --------------------------------------------------------------------------- #
@@ -108,47 +108,6 @@ def _status_key(status: str) -> str:
 # --------------------------------------------------------------------------- #
 
 
-def _umask() -> int:
-    """The process umask, read without changing it (Linux), else 022."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except OSError:
-        pass
-    return 0o022
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
-    """Call ``write(tmp_path)`` on a temp file beside ``path``, then ``os.replace``.
-
-    The temp file keeps ``path``'s suffix so that writers that infer the format
-    from the name do the right thing.  It is removed if ``write`` raises.
-    """
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    base = os.path.basename(path)
-    suffix = os.path.splitext(base)[1]
-    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp{suffix}", dir=folder)
-    os.close(fd)
-    try:
-        write(tmp)
-        # mkstemp makes the file 0600; give it the mode a plain open() would
-        try:
-            mode = os.stat(path).st_mode & 0o777
-        except FileNotFoundError:
-            mode = 0o666 & ~_umask()
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def _as_rgb_uint8(image: np.ndarray, what: str = "image") -> np.ndarray:
     a = np.asarray(image)
     if a.dtype != np.uint8:
@@ -165,7 +124,7 @@ def save_png(image: np.ndarray, path: str | os.PathLike) -> None:
     import imageio.v3 as iio
 
     a = _as_rgb_uint8(image)
-    atomic_write(path, lambda tmp: iio.imwrite(tmp, a, extension=".png"))
+    write_atomic(path, lambda tmp: iio.imwrite(tmp, a, extension=".png"))
 
 
 def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 6) -> None:
@@ -190,7 +149,7 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float =
     if stack.ndim == 4 and stack.shape[3] == 4:
         stack = stack[..., :3]
     duration_ms = 1000.0 / fps
-    atomic_write(
+    write_atomic(
         path,
         lambda tmp: iio.imwrite(tmp, stack, extension=".gif", duration=duration_ms, loop=0),
     )

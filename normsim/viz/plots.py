@@ -22,7 +22,7 @@ from matplotlib.patches import Rectangle
 from matplotlib.ticker import MaxNLocator
 from matplotlib.transforms import blended_transform_factory
 
-from .frames import atomic_write
+from normsim.files import write_atomic
 
 __all__ = [
     "plot_reward_maps",
@@ -71,7 +71,7 @@ def _save(fig: Figure, path: str | os.PathLike, *, tight: bool = True) -> None:
         )
 
     try:
-        atomic_write(path, write)
+        write_atomic(path, write)
     finally:
         fig.clear()
 

@@ -1,0 +1,107 @@
+"""What every ``normsim`` command shares: the scenario arguments, checked numbers and paths, printing.
+
+Both ``normsim.cli`` and the commands that live beside their library code (``normsim.export``)
+import this module; it imports neither.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+from normsim.errors import NormsimError
+from normsim.files import FileRefused, check_output_file, check_output_folder
+
+SEED_LIMIT = 2**63  # seeds are numpy int64 and torch seeds: [0, 2**63)
+MAX_CELLS_X_OBJECTS = 1_000_000  # grid cells x objects: beyond this a world takes minutes or memory it cannot have
+
+
+def seed(text: str) -> int:
+    """An argparse type: an integer in [0, 2**63)."""
+    value = _integer(text)
+    if not 0 <= value < SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"a seed must be in [0, 2**63), got {text[:40]}")
+    return value
+
+
+def count(least: int):
+    """An argparse type: an integer >= ``least`` (episodes, iterations, objects)."""
+    def parse(text: str) -> int:
+        value = _integer(text)
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {least}, got {text[:40]}")
+        return value
+
+    parse.__name__ = f"integer >= {least}"
+    return parse
+
+
+def _integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text[:40]!r}") from None
+
+
+def scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="a scenario name (cocktail_party, marathon) or a scenario file's path")
+    p.add_argument("--objects", type=count(1), help="number of guests or supply locations")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value, e.g. gamma=0.9")
+
+
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    values: dict[str, Any] = {}
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise NormsimError(f"expected KEY=VALUE, got {item[:120]!r}", file="<override>", field="--set")
+        values[key.strip()] = value
+    if args.objects is not None:
+        values["objects"] = args.objects
+    return values
+
+
+def world(args: argparse.Namespace):
+    """The world the scenario arguments describe, refused up front when it is too big to build or
+    its expert's planning would overflow."""
+    from normsim.ontology import load_scenario
+    from normsim.planning import check_planning_scale
+    from normsim.worlds import make_world
+
+    scenario = load_scenario(args.scenario, overrides(args) or None)
+    cells = scenario.grid.width * scenario.grid.height
+    if cells * scenario.objects > MAX_CELLS_X_OBJECTS:
+        raise NormsimError(f"{scenario.grid.width} x {scenario.grid.height} cells x {scenario.objects} objects is more "
+                           f"than the {MAX_CELLS_X_OBJECTS:,} this tool builds", field="grid")
+    sanctions = [abs(norm.sanction) for norm in scenario.load_norms().norms]
+    domain = scenario.domain.reward
+    weights = list(domain.values()) if isinstance(domain, dict) else [domain]
+    for role, beta, largest in (("expert", scenario.expert_beta, max(sanctions + [abs(w) for w in weights])),
+                                ("learner", scenario.beta, 1.0)):
+        problem = check_planning_scale(largest, scenario.gamma, beta)
+        if problem:
+            raise NormsimError(f"the {role}'s planning would overflow: {problem}",
+                               field="expert_beta" if role == "expert" else "beta")
+    return make_world(scenario)
+
+
+def output_file(path: str, flag: str = "--out") -> Path:
+    """An output file's absolute path, checked before any work."""
+    try:
+        return check_output_file(path)
+    except FileRefused as error:
+        raise NormsimError(str(error), file=path, field=flag) from None
+
+
+def output_folder(path: str, flag: str = "--out") -> Path:
+    """An output folder's absolute path, checked before any work."""
+    try:
+        return check_output_folder(path)
+    except FileRefused as error:
+        raise NormsimError(str(error), file=path, field=flag) from None
+
+
+def print_rates(label: str, metrics: dict[str, Any]) -> None:
+    fmt = lambda v: "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"  # noqa: E731
+    print(f"{label:>10}: help {fmt(metrics['help_rate'])}  avoid-failure {fmt(metrics['avoid_failure_rate'])}")

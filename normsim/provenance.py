@@ -1,0 +1,73 @@
+"""What a file was made from: digests of scenarios, demonstrations and learner settings, and a
+world's shape, so that inputs that do not belong together are refused by name.
+
+Worlds are read only through ``world.scenario`` (name, objects, resolved YAML, norm file),
+``world.n_entities``, ``world.context_size`` and ``world.mdp``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+import numpy as np
+
+from normsim.files import FileRefused, read_regular
+
+MAX_NORM_BYTES = 1024 * 1024  # as the YAML loader allows
+
+
+def _sha(*parts: bytes) -> str:
+    digest = hashlib.sha256()
+    for part in parts:
+        digest.update(len(part).to_bytes(8, "little"))
+        digest.update(part)
+    return digest.hexdigest()[:16]
+
+
+def scenario_digest(scenario: Any) -> str:
+    """The resolved scenario (overrides applied) and the bytes of its norm file."""
+    try:
+        norms = read_regular(scenario.norms_path, MAX_NORM_BYTES)
+    except FileRefused:
+        norms = b""
+    return _sha(scenario.resolved_yaml().encode("utf-8"), norms)
+
+
+def demos_digest(demos: Any) -> str:
+    """The demonstrations' steps (offsets, states, contexts, actions), wherever they were stored."""
+    return _sha(*(np.ascontiguousarray(getattr(demos, key)).tobytes()
+                  for key in ("offsets", "states", "contexts", "actions")))
+
+
+def learner_digest(name: str, seed: int, hyperparameters: dict[str, Any]) -> str:
+    return _sha(json.dumps({"learner": name, "seed": seed, "hyperparameters": hyperparameters},
+                           sort_keys=True, default=str).encode("utf-8"))
+
+
+def world_shape(world: Any) -> dict[str, Any]:
+    """What a model or demonstration must share with a world to be used on it."""
+    return {"scenario": world.scenario.name, "objects": world.n_entities, "kind": getattr(world, "kind", "objects"),
+            "states": world.mdp.n_states, "actions": world.mdp.n_actions, "context_size": world.context_size}
+
+
+def describe(shape: dict[str, Any]) -> str:
+    """``cocktail_party with 2 guests``."""
+    objects, kind = shape.get("objects"), str(shape.get("kind", "object"))
+    plural = kind if objects == 1 else f"{kind}s"
+    return f"{shape.get('scenario')} with {objects} {plural}"
+
+
+def shape_mismatch(recorded: dict[str, Any], world: Any) -> str | None:
+    """``trained on X; this is Y`` when a recorded shape is not this world's, else None."""
+    here = world_shape(world)
+    differs = [key for key in here if key in recorded and recorded[key] != here[key]]
+    if not differs:
+        return None
+    detail = "" if {"scenario", "objects"} & set(differs) else f" ({', '.join(f'{k} {recorded[k]} vs {here[k]}' for k in differs)})"
+    return f"{describe(recorded)}; this is {describe(here)}{detail}"
+
+
+def demos_provenance(world: Any) -> dict[str, Any]:
+    """Stored with demonstrations: the world's shape and the digest of its scenario and norm files."""
+    return {**world_shape(world), "scenario_digest": scenario_digest(world.scenario)}
