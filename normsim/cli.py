@@ -9,10 +9,7 @@ from typing import Any, Callable, Sequence
 
 from normsim import cliargs
 from normsim.cliargs import count, output_file, output_folder, print_rates, seed
-from normsim.errors import NormsimError
-
-MAX_PROBLEMS = 20  # problems printed per error; the rest are counted
-MAX_LINE = 200  # characters per printed problem (a problem may quote its file)
+from normsim.errors import MAX_LINE, NormsimError, bounded
 
 
 # --- commands -----------------------------------------------------------------
@@ -118,20 +115,28 @@ def _hp_value(key: str, text: str) -> Any:
     from normsim.ontology.yamlio import parse_yaml
 
     try:
-        return parse_yaml(text, file="<--hp>", empty_ok=True).data
+        value = parse_yaml(text, file="<--hp>", empty_ok=True).data
     except NormsimError as error:
         raise NormsimError(f"{key}: not a YAML value ({error.message})", field="--hp") from None
+    if isinstance(value, str):  # YAML 1.1 reads 1e-3 and nan as text; a number is meant
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    return value
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from normsim.demos import load_demonstrations
-    from normsim.training import TrainConfig, TrainingInterrupted, train
+    from normsim.training import TrainConfig, TrainingInterrupted, check_demonstrations, check_provenance, train
 
     if args.resume and args.overwrite:
         raise NormsimError("--resume continues the model, --overwrite moves it aside: choose one", field="--overwrite")
     output_folder(args.out)
     world = cliargs.world(args)
     demos = load_demonstrations(args.demos)
+    check_demonstrations(demos, world, source=args.demos)  # (train checks them too; here the file is named)
+    check_provenance(demos, world, source=args.demos, force=args.force)
     config = TrainConfig(learner=args.learner, iterations=args.iterations, seed=args.seed, eval_every=args.eval_every,
                          eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
                          hyperparameters=_hyperparameters(args.hp))
@@ -390,16 +395,8 @@ def use_threads() -> None:
 
 
 def report(error: NormsimError) -> str:
-    """The error as ``normsim: ...`` lines: at most MAX_PROBLEMS problems of MAX_LINE characters each
-    (a problem may quote its file: one line of it, cut), then how many more there are."""
-    problems = error.flatten()
-    lines = []
-    for problem in problems[:MAX_PROBLEMS]:
-        text = " ".join(problem.one_line().split())  # one line, whatever the message held
-        lines.append(f"normsim: {text[:MAX_LINE]}{' ...' if len(text) > MAX_LINE else ''}")
-    if len(problems) > MAX_PROBLEMS:
-        lines.append(f"normsim: ... and {len(problems) - MAX_PROBLEMS} more problems")
-    return "\n".join(lines)
+    """The error as ``normsim: ...`` lines, bounded (``errors.bounded``)."""
+    return "\n".join(bounded((problem.one_line() for problem in error.flatten()), prefix="normsim: "))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -413,6 +410,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return COMMANDS[args.command](args)
     except NormsimError as error:
         print(report(error), file=sys.stderr)
+        return 2
+    except RuntimeError as error:
+        # pathlib's resolve() reports a symlink loop so (the scenario's norm file is resolved that way)
+        if not str(error).startswith("Symlink loop from "):
+            raise
+        print(f"normsim: {str(error)[len('Symlink loop from '):][:MAX_LINE]}: a symlink loop, not a file", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("normsim: interrupted", file=sys.stderr)

@@ -3,6 +3,23 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+# What a command prints of its problems: a problem may quote the user's file (one line of it), and a
+# file of aliased strings may have thousands of problems, so both are bounded.
+MAX_PROBLEMS = 20
+MAX_LINE = 200
+
+
+def bounded(lines: Iterable[str], prefix: str = "") -> list[str]:
+    """At most MAX_PROBLEMS lines of at most MAX_LINE characters (each made one line), then a count of the rest."""
+    lines = list(lines)
+    out = []
+    for line in lines[:MAX_PROBLEMS]:
+        text = " ".join(str(line).split())
+        out.append(prefix + (text[:MAX_LINE] + " ..." if len(text) > MAX_LINE else text))
+    if len(lines) > MAX_PROBLEMS:
+        out.append(f"{prefix}... and {len(lines) - MAX_PROBLEMS} more problems")
+    return out
+
 
 class NormsimError(Exception):
     """A user-facing error, printed as ``FILE:LINE:COL: field: message``.

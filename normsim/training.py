@@ -75,7 +75,8 @@ def check_demonstrations(demos: Demonstrations, world: World, source: str = "dem
         problems.append(("actions", "some actions are invalid in their states: demonstrations of another scenario?"))
     if problems:
         field, message = problems[0]
-        raise DemonstrationsError(f"{message} (made with a different scenario or --objects?)", file=source, field=field)
+        origin = f"; these are demonstrations of {provenance.describe(demos.provenance)}" if demos.provenance else ""
+        raise DemonstrationsError(f"{message} (made with a different scenario or --objects?{origin})", file=source, field=field)
 
 
 def check_provenance(demos: Demonstrations, world: World, source: str = "demonstrations", force: bool = False) -> None:
@@ -392,8 +393,9 @@ def _stop_if_non_finite(stats: dict[str, Any], state: Any, iteration: int, saved
     bad = [key for key, value in stats.items() if not np.isfinite(float(value))] + _non_finite(state)
     if bad:
         kept = f"the checkpoint keeps iteration {saved}" if saved is not None else "no checkpoint was saved"
-        raise TrainingDiverged(f"training diverged at iteration {iteration}: non-finite {', '.join(bad[:3])}; {kept} "
-                               f"(try a smaller learning rate or beta)", file=str(checkpoint), field=bad[0])
+        more = f" and {len(bad) - 1} more" if len(bad) > 1 else ""
+        raise TrainingDiverged(f"training diverged at iteration {iteration} (non-finite {bad[0]}{more}); {kept} "
+                               f"(try a smaller learning rate or beta)", file=str(checkpoint), field="--hp")
 
 
 def _save_state(state: Any, path: Path) -> None:

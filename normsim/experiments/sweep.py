@@ -30,7 +30,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from normsim.errors import NormsimError
-from normsim.files import write_atomic
+from normsim.files import FileRefused, folder_lock, write_atomic
 
 RESULT_FORMAT = 1
 
@@ -134,7 +134,7 @@ class ResultStore:
         except (OSError, ValueError):
             return None
         ok = isinstance(record, dict) and record.get("format") == RESULT_FORMAT and record.get("job") == job.spec()
-        return record if ok and isinstance(record.get("result"), dict) else None
+        return record if ok and isinstance(record.get("result"), dict) and _well_formed(job, record["result"]) else None
 
     def save(self, job: Job, outcome: Outcome, attempts: int) -> dict[str, Any]:
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -149,6 +149,14 @@ class ResultStore:
         record = {"format": RESULT_FORMAT, "job": job.spec(), "attempts": attempts, "error": outcome.error,
                   "traceback": outcome.trace, "host": outcome.host}
         write_atomic(self._path(job, ".failed.json"), json.dumps(record, indent=1) + "\n")
+
+
+def _well_formed(job: Job, result: dict[str, Any]) -> bool:
+    """A built-in task's saved result has what the figures read (an edited or truncated one is run again)."""
+    from normsim.experiments.tasks import RESULT_CHECKS
+
+    check = RESULT_CHECKS.get(job.task)
+    return check is None or bool(check(result))
 
 
 @dataclass
@@ -169,6 +177,25 @@ def run_sweep(chains: Sequence[Sequence[Job]], out: str | Path, executor: Execut
     if retries < 0:
         raise NormsimError(f"retries must be >= 0, got {retries}", field="--retries")
     out = Path(out).resolve()  # workers elsewhere see the same absolute paths (a shared filesystem)
+    for folder in (out, out / "jobs", out / "runs"):
+        if folder.exists() and not folder.is_dir():
+            raise NormsimError("is a file; the sweep needs a folder here", file=str(folder), field="--out")
+    lock = folder_lock(out)  # one sweep per folder
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        lock.__enter__()
+    except (FileRefused, OSError) as error:
+        executor.close()
+        message = str(error) if isinstance(error, FileRefused) else f"cannot write here: {error.strerror or error}"
+        raise NormsimError(message, file=str(out), field="--out") from None
+    try:
+        return _run_sweep(chains, out, executor, resume=resume, retries=retries, progress=progress, desc=desc)
+    finally:
+        lock.__exit__(None, None, None)
+
+
+def _run_sweep(chains: Sequence[Sequence[Job]], out: Path, executor: Executor, *, resume: bool, retries: int,
+               progress: bool, desc: str) -> SweepResult:
     store = ResultStore(out / "jobs")
     jobs = [job for chain in chains for job in chain]
     if len({job.id for job in jobs}) != len(jobs):

@@ -116,3 +116,24 @@ def iteration_time_task(job: Job, workdir: Path) -> dict[str, Any]:
 
 
 TASKS: dict[str, Callable[[Job, Path], dict[str, Any]]] = {"train": train_task, "iteration_time": iteration_time_task}
+
+
+def _number(x: Any) -> bool:
+    return x is None or (isinstance(x, (int, float)) and not isinstance(x, bool))
+
+
+def _numbers(group: Any, keys: tuple[str, ...], lists: bool = False) -> bool:
+    return isinstance(group, dict) and all(
+        key in group and (isinstance(group[key], list) and all(map(_number, group[key])) if lists else _number(group[key]))
+        for key in keys)
+
+
+# What a saved result must hold for the figures to read it; a resumed sweep runs a job again otherwise.
+RESULT_CHECKS: dict[str, Callable[[dict[str, Any]], bool]] = {
+    "train": lambda r: (_numbers(r.get("curve"), ("iteration", "log_likelihood", "help_rate", "avoid_failure_rate"), lists=True)
+                        and _numbers(r.get("expert"), ("help_rate", "avoid_failure_rate"))
+                        and _numbers(r.get("timing"), ("seconds_per_iteration", "wall_seconds"))
+                        and _number(r.get("demo_steps"))),
+    "iteration_time": lambda r: (_numbers(r.get("timing"), ("objects", "seconds"))
+                                 and (r.get("stop") is None or isinstance(r.get("stop"), str))),
+}

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from normsim.errors import NormsimError, OntologyError
+from normsim.errors import NormsimError, OntologyError, bounded
 from normsim.ontology.norms import NormSet, norms_from_doc
 from normsim.ontology.scenarios import Scenario, scenario_from_doc
 from normsim.ontology.yamlio import load_yaml
@@ -29,7 +29,7 @@ def main_validate(paths: list[str]) -> int:
     summaries, problems = validate_paths(paths)
     for line in summaries:
         print(line)
-    for line in problems:
+    for line in bounded(problems):
         print(line, file=sys.stderr)
     return 2 if problems else 0
 
