@@ -6,7 +6,7 @@ from collections.abc import Iterable
 # What a command prints of its problems: a problem may quote the user's file (one line of it), and a
 # file of aliased strings may have thousands of problems, so both are bounded.
 MAX_PROBLEMS = 20
-MAX_LINE = 200
+MAX_LINE = 300
 
 
 def bounded(lines: Iterable[str], prefix: str = "") -> list[str]:
