@@ -2,7 +2,7 @@
 
     python benchmarks/cnirl_compliance.py [--iterations 300] [--demos 200] [--episodes 200] [--seeds 0 1 2]
 
-Party at 2 and 5 guests, marathon at 1 and 5 supply locations; each case is run with
+Party at 2 and 5 guests, marathon at 1 and 5 supply locations, the hospital ward at 3 patients; each case is run with
 ``structured=True`` (each reward function restricted to its own entity's features, its
 weights started with the sign of the norm's modality read from the norm file) and
 ``structured=False`` (K + 1 interchangeable functions, a random start), on the same
@@ -20,11 +20,11 @@ from pathlib import Path
 import torch
 
 from normsim.evaluation.rollout import LearnerPolicy, rollout
-from normsim.ontology import write_atomic
+from normsim.files import write_atomic
 from normsim.training import TrainConfig, evaluate_policy, train
 from normsim.worlds import make_world
 
-CASES = (("cocktail_party", 2), ("cocktail_party", 5), ("marathon", 1), ("marathon", 5))
+CASES = (("cocktail_party", 2), ("cocktail_party", 5), ("marathon", 1), ("marathon", 5), ("hospital_ward", 3))
 RATES = ("help_rate", "avoid_failure_rate", "expert_help_rate", "expert_avoid_failure_rate")
 
 

@@ -3,48 +3,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from normsim.errors import NormsimError
-
-
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    overrides: dict[str, Any] = {}
-    for item in args.set or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise NormsimError(f"expected KEY=VALUE, got {item!r}", file="<override>", field="--set")
-        overrides[key.strip()] = value
-    if args.objects is not None:
-        overrides["objects"] = args.objects
-    return overrides
-
-
-def _world(args: argparse.Namespace):
-    from normsim.worlds import make_world
-
-    return make_world(args.scenario, **_overrides(args))
-
-
-def _objects(world) -> str:
-    """``2 guests``, ``5 supply_locations, 1 runner``."""
-    return ", ".join(k.describe() for k in world.kinds.values())
-
-
-def _print_rates(label: str, metrics: dict[str, Any]) -> None:
-    fmt = lambda v: "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"  # noqa: E731
-    print(f"{label:>10}: help {fmt(metrics.get('help_rate'))}  avoid-failure {fmt(metrics.get('avoid_failure_rate'))}")
-
-
-def _print_meanings(world) -> None:
-    """What each rate counts and which way is good, as the scenario file declares it."""
-    from normsim.evaluation.metrics import describe
-
-    for name, meaning in describe(world).items():  # labelled as the rate lines label them
-        print(f"  {name.removesuffix('_rate').replace('_', '-')}: {meaning}")
+from normsim import cliargs
+from normsim.cliargs import count, output_file, output_folder, print_rates, seed
+from normsim.errors import MAX_LINE, NormsimError, bounded
 
 
 # --- commands -----------------------------------------------------------------
@@ -55,15 +20,19 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from normsim.demos import save_demonstrations
     from normsim.evaluation.rollout import rollout
+    from normsim.provenance import demos_provenance
 
-    world = _world(args)
+    output_file(args.out)
+    world = cliargs.world(args)
     result = rollout(world, episodes=args.episodes, seed=args.seed, record=True, progress=True)
-    save_demonstrations(result.demos, args.out)
+    save_demonstrations(replace(result.demos, provenance=demos_provenance(world)), args.out)
     print(f"{args.out}: {args.episodes} episodes, {result.demos.n_steps} steps of {world.scenario.name} "
-          f"({_objects(world)}), seed {args.seed}")
-    _print_rates("expert", result.metrics)
+          f"({cliargs.objects(world)}), seed {args.seed}")
+    print_rates("expert", result.metrics)
     return 0
 
 
@@ -86,31 +55,42 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     from normsim.evaluation.metrics import describe
     from normsim.evaluation.rollout import RandomPolicy, rollout
     from normsim.experiments.sweep import finite
+    from normsim.worlds import make_env
 
-    world = _world(args)
+    if args.render:
+        if args.episodes < 1:
+            raise NormsimError("--render needs at least one episode", field="--episodes")
+        output_file(args.render, "--render")
+    world = cliargs.world(args)
+    agents = list(make_env(world).possible_agents)
     robot, humans = None, {}
     for item in args.policy or []:
         agent, sep, spec = item.partition("=")
         if not sep:
-            raise NormsimError(f"expected AGENT=POLICY, got {item!r}", field="--policy")
+            raise NormsimError(f"expected AGENT=POLICY, got {item[:120]!r}", field="--policy")
+        if agent not in agents:
+            raise NormsimError(f"no agent {agent[:60]!r} in this scenario (agents: {', '.join(agents)})", field="--policy")
         if agent == "robot":
             robot = _robot_policy(spec, world)
         elif spec == "random":
             humans[agent] = RandomPolicy()
         elif spec != "scripted":
-            raise NormsimError(f"human agents take 'scripted' or 'random', not {spec!r}", field="--policy")
+            raise NormsimError(f"human agents take 'scripted' or 'random', not {spec[:60]!r}", field="--policy")
     result = rollout(world, robot, episodes=args.episodes, seed=args.seed, humans=humans,
                      render_episodes=1 if args.render else 0, progress=True)
     if args.render:
         from normsim.viz import save_gif
 
-        save_gif(result.frames, args.render)
+        try:
+            save_gif(result.frames, args.render)
+        except OSError as error:
+            raise NormsimError(f"cannot write: {error.strerror or error}", file=args.render, field="--render") from None
     summary = result.summary()
     if args.json:
         print(json.dumps(finite({**summary, "metric_definitions": describe(world)}), indent=2))
     else:
-        _print_rates("robot", result.metrics)
-        _print_meanings(world)
+        print_rates("robot", result.metrics)
+        cliargs.print_meanings(world)
         for norm_id, row in result.norms.items():
             print(f"  {norm_id:<20} {row['modality']:<12} activated {row['activated']:>5}  "
                   f"fulfilled {row['fulfilled']:>5}  violated {row['violated']:>5}")
@@ -126,28 +106,51 @@ def _hyperparameters(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep:
-            raise NormsimError(f"expected NAME=VALUE, got {item!r}", field="--hp")
-        try:
-            pairs.append((key.strip(), yaml.safe_load(value)))
-        except yaml.YAMLError as error:
-            raise NormsimError(f"{key.strip()}: not a YAML value ({error})", field="--hp") from None
+            raise NormsimError(f"expected NAME=VALUE, got {item[:120]!r}", field="--hp")
+        pairs.append((key.strip(), _hp_value(key.strip(), value)))
     return tuple(pairs)
+
+
+def _hp_value(key: str, text: str) -> Any:
+    """One ``--hp`` value as YAML, through the same safe loader (and limits) as every YAML file."""
+    from normsim.ontology.yamlio import parse_yaml
+
+    try:
+        value = parse_yaml(text, file="<--hp>", empty_ok=True).data
+    except NormsimError as error:
+        raise NormsimError(f"{key}: not a YAML value ({error.message})", field="--hp") from None
+    if isinstance(value, str):  # YAML 1.1 reads 1e-3 and nan as text; a number is meant
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    return value
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from normsim.demos import load_demonstrations
-    from normsim.training import TrainConfig, train
+    from normsim.training import TrainConfig, TrainingInterrupted, check_demonstrations, check_provenance, train
 
-    world = _world(args)
+    if args.resume and args.overwrite:
+        raise NormsimError("--resume continues the model, --overwrite moves it aside: choose one", field="--overwrite")
+    output_folder(args.out)
+    world = cliargs.world(args)
     demos = load_demonstrations(args.demos)
+    check_demonstrations(demos, world, source=args.demos)  # (train checks them too; here the file is named)
+    check_provenance(demos, world, source=args.demos, force=args.force)
     config = TrainConfig(learner=args.learner, iterations=args.iterations, seed=args.seed, eval_every=args.eval_every,
                          eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
                          hyperparameters=_hyperparameters(args.hp))
     try:
-        learner = train(world, demos, args.out, config, resume=args.resume)
-    except KeyboardInterrupt:
-        print(f"normsim: interrupted; the last complete iteration is saved in {args.out}/checkpoint.pt "
-              f"(continue with --resume)", file=sys.stderr)
+        learner = train(world, demos, args.out, config, resume=args.resume, force=args.force,
+                        if_exists="overwrite" if args.overwrite else "refuse")
+    except TrainingInterrupted as stop:
+        if stop.saved is None:
+            saved = "no checkpoint was saved yet"
+        else:
+            last = "the last complete iteration" if stop.complete else "an earlier iteration"
+            saved = f"{args.out}/checkpoint.pt holds iteration {stop.saved} ({last}; continue with --resume)"
+        print(f"normsim: interrupted; {saved}", file=sys.stderr)
         return 130
     print(f"{args.out}: {learner.name} trained for {learner.iteration} iterations on {demos.n_episodes} demonstrations")
     return 0
@@ -157,18 +160,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from normsim.evaluation.metrics import describe
     from normsim.evaluation.rollout import LearnerPolicy
     from normsim.experiments.sweep import finite
-    from normsim.training import evaluate_policy, load_model
+    from normsim.training import evaluate_policy, load_model, scenario_changed
 
-    world = _world(args)
+    world = cliargs.world(args)
     learner = load_model(args.model, world)
+    if scenario_changed(args.model, world):
+        print(f"normsim: note: the scenario or norm files differ from those {args.model} was trained on "
+              f"(--set or edited files); the scores are of the model in this world", file=sys.stderr)
     result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, args.seed, progress=not args.json)
     result = {"learner": learner.name, "iterations": learner.iteration, **result}
     if args.json:
         print(json.dumps(finite({**result, "metric_definitions": describe(world)}), indent=2))
     else:
-        _print_rates(learner.name, result)
-        _print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
-        _print_meanings(world)
+        print_rates(learner.name, result)
+        print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+        cliargs.print_meanings(world)
     return 0
 
 
@@ -204,9 +210,9 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
                                                              eval_episodes=30))
     print(f"3/3 evaluation on {args.episodes} held-out episodes (never seen in training)")
     result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, seed=1)
-    _print_rates("cnirl", result)
-    _print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
-    _print_meanings(world)  # as the scenario file declares them
+    print_rates("cnirl", result)
+    print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+    cliargs.print_meanings(world)  # as the scenario file declares them
     print("  the expert's rates are the bar: a good learner is close to them")
     print(f"pictures in {out / 'model'}:")
     for picture in sorted((out / "model").glob("*.png")):
@@ -223,11 +229,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from normsim.experiments import FIGURES
 
     if args.figure not in FIGURES:
-        raise NormsimError(f"unknown figure {args.figure!r} (known: {', '.join(FIGURES)})", field="figure")
+        raise NormsimError(f"unknown figure {args.figure[:60]!r} (known: {', '.join(FIGURES)})", field="figure")
+    _sweep_folder(args.out)
     paths = FIGURES[args.figure](Path(args.out), quick=args.quick, options=_sweep_options(args))
     for path in paths:
         print(path)
     return 0
+
+
+def _sweep_folder(out: str) -> None:
+    """A sweep's folder and the folders it writes (``jobs``, ``runs``), checked before the first job."""
+    folder = output_folder(out)
+    for name in ("jobs", "runs"):
+        output_folder(str(folder / name))
 
 
 def _sweep_options(args: argparse.Namespace):
@@ -260,6 +274,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     grid = Grid(scenarios=unique(args.scenario), learners=unique(args.learner), objects=unique(args.objects),
                 seeds=unique(args.seeds), demos=args.demos, iterations=args.iterations, eval_every=args.eval_every,
                 eval_episodes=args.eval_episodes, hyperparameters=hyperparameters)
+    _sweep_folder(args.out)
     paths, result = run(grid, args.out, _sweep_options(args))
     for path in paths:
         print(path)
@@ -283,54 +298,58 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 }
 
 
-def _scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="a scenario name (cocktail_party, marathon) or a scenario file's path")
-    p.add_argument("--objects", type=int, help="number of guests or supply locations")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value, e.g. gamma=0.9")
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line (``normsim: argument --seed: ...``) and exit 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"normsim: {message[:MAX_LINE]} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="normsim", description="Robots that learn social norms from demonstrations.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="normsim", description="Robots that learn social norms from demonstrations.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("validate", help="check norm and scenario files")
     p.add_argument("paths", nargs="+", help="files or folders (every YAML file inside)")
     p.add_argument("--scenario", help="check norm files as this scenario's norms (its vocabulary, every cell)")
 
     p = sub.add_parser("demos", help="write expert demonstrations")
-    _scenario_args(p)
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    cliargs.scenario_args(p)
+    p.add_argument("--episodes", type=count(1), default=200)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", required=True, help="the .npz file to write")
 
     p = sub.add_parser("rollout", help="run multi-agent episodes with a policy per agent")
-    _scenario_args(p)
+    cliargs.scenario_args(p)
     p.add_argument("--policy", action="append", metavar="AGENT=POLICY",
                    help="robot=expert|random|MODEL_DIR; a human agent =scripted|random")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--episodes", type=count(0), default=100)
+    p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--render", metavar="FILE.gif", help="save the first episode as an animated GIF")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("train", help="fit a learner to demonstrations")
-    _scenario_args(p)
+    cliargs.scenario_args(p)
     p.add_argument("--learner", default="cnirl", help="see `normsim learners`")
     p.add_argument("--demos", required=True, help="a file written by `normsim demos`")
-    p.add_argument("--iterations", type=int, default=300)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="the model folder")
-    p.add_argument("--eval-every", type=int, default=0, metavar="K",
+    p.add_argument("--iterations", type=count(0), default=300)
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--out", required=True, help="the model folder (refused if it holds a model: see --resume, --overwrite)")
+    p.add_argument("--eval-every", type=count(0), default=0, metavar="K",
                    help="every K iterations, score the learned policy beside the expert on held-out episodes")
-    p.add_argument("--eval-episodes", type=int, default=50)
-    p.add_argument("--checkpoint-every", type=int, default=10)
+    p.add_argument("--eval-episodes", type=count(1), default=50)
+    p.add_argument("--checkpoint-every", type=count(1), default=10)
     p.add_argument("--resume", action="store_true", help="continue from the folder's checkpoint")
+    p.add_argument("--overwrite", action="store_true", help="move a model already in --out aside (to OUT.old-TIME), then train")
+    p.add_argument("--force", action="store_true",
+                   help="resume (or train) although demos, scenario or learner settings differ from the recorded ones")
     p.add_argument("--hp", action="append", metavar="NAME=VALUE", help="a learner hyperparameter")
 
     p = sub.add_parser("evaluate", help="score a trained model beside the expert on held-out episodes")
-    _scenario_args(p)
+    cliargs.scenario_args(p)
     p.add_argument("--model", required=True, help="a folder written by `normsim train`")
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--episodes", type=count(1), default=200)
+    p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     from normsim.export import add_export_parser
@@ -354,12 +373,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="train and score learners over scenarios x objects x seeds")
     p.add_argument("--scenario", action="append", required=True, help="repeatable: a scenario name or file")
     p.add_argument("--learner", action="append", required=True, help="repeatable: see `normsim learners`")
-    p.add_argument("--objects", type=int, nargs="+", default=[1], metavar="N")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="SEED")
-    p.add_argument("--demos", type=int, default=100, help="demonstration episodes per job")
-    p.add_argument("--iterations", type=int, default=100)
-    p.add_argument("--eval-every", type=int, default=0, metavar="K", help="0: evaluate after the last iteration only")
-    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--objects", type=count(1), nargs="+", default=[1], metavar="N")
+    p.add_argument("--seeds", type=seed, nargs="+", default=[0], metavar="SEED")
+    p.add_argument("--demos", type=count(1), default=100, help="demonstration episodes per job")
+    p.add_argument("--iterations", type=count(0), default=100)
+    p.add_argument("--eval-every", type=count(0), default=0, metavar="K", help="0: evaluate after the last iteration only")
+    p.add_argument("--eval-episodes", type=count(1), default=50)
     p.add_argument("--hp", action="append", metavar="LEARNER.NAME=VALUE", help="a learner's hyperparameter")
     p.add_argument("--out", required=True)
     _executor_args(p)
@@ -373,7 +392,7 @@ def _executor_args(p: argparse.ArgumentParser) -> None:
                    help="serial: one job after another here; ray: each job a Ray task (pip install 'normsim[ray]')")
     p.add_argument("--address", help="an existing Ray cluster (e.g. auto, or HOST:6379); default: a local Ray")
     p.add_argument("--resume", action="store_true", help="keep the jobs already saved in --out and run the rest")
-    p.add_argument("--retries", type=int, default=2, help="times a failing job is tried again (default 2)")
+    p.add_argument("--retries", type=count(0), default=2, help="times a failing job is tried again (default 2)")
 
 
 def use_threads() -> None:
@@ -390,14 +409,22 @@ def use_threads() -> None:
     torch.set_num_threads(int(os.environ.get("NORMSIM_THREADS", "1")))
 
 
+def report(error: NormsimError) -> str:
+    """The error as ``normsim: ...`` lines, bounded (``errors.bounded``)."""
+    return "\n".join(bounded((problem.one_line() for problem in error.flatten()), prefix="normsim: "))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as stop:  # a usage error (exit 2, said in one line) or --help (0): a code, as for any command
+        return stop.code if isinstance(stop.code, int) else 2
     if args.command not in {"validate", "learners"}:
         use_threads()
     try:
         return COMMANDS[args.command](args)
     except NormsimError as error:
-        print(f"normsim: {error}", file=sys.stderr)
+        print(report(error), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("normsim: interrupted", file=sys.stderr)

@@ -192,7 +192,7 @@ class Scenario(FrozenModel):
     def norms_path(self) -> Path:
         """The norm file, resolved against the scenario file's folder."""
         base = self._source.parent if self._source is not None else Path.cwd()
-        return (base / self.norms).resolve()
+        return Path(os.path.abspath(base / self.norms))  # not resolve(): a symlink loop must reach the file checks
 
     def _norms_file(self) -> str:
         """The norm file as errors name it: beside the scenario's name as the user gave it."""
@@ -406,8 +406,16 @@ def _check_metrics(scenario: Scenario, where: _Where) -> list[NormsimError]:
 
 
 def _check_norm_file(scenario: Scenario, where: _Where) -> list[NormsimError]:
-    if not scenario.norms_path.is_file():
-        return [_error(("norms",), f"norm file {scenario.norms_path} does not exist", where)]
+    path = scenario.norms_path
+    try:
+        path.resolve(strict=True)
+    except RuntimeError:  # pathlib's word for a symlink loop
+        return [_error(("norms",), f"norm file {path} is a symlink loop, not a file", where)]
+    except OSError:
+        pass
+    if not path.is_file():
+        where_from = f" (looked for next to the scenario file, {scenario.norms!r})" if not os.path.isabs(scenario.norms) else ""
+        return [_error(("norms",), f"norm file {path} does not exist{where_from}", where)]
     try:
         scenario.load_norms()
     except NormsimError as exc:
