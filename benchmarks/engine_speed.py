@@ -72,7 +72,7 @@ def main() -> None:
         print(f"{key:<22} this {median['this'][key]:>10,.2f}  baseline {median['baseline'][key]:>10,.2f}  ratio {ratio:.2f}")
     out = HERE / "results" / "engine_speed.json"
     out.parent.mkdir(exist_ok=True)
-    from normsim.ontology import write_atomic
+    from normsim.files import write_atomic
 
     write_atomic(out, json.dumps({"objects": args.objects, "steps": args.steps, "episodes": args.episodes,
                                   "baseline": str(args.baseline), "runs": rows, "median": median,

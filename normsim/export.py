@@ -7,7 +7,8 @@ learned policy. How each part is read off the model:
 
 Which norm a reward function is
     A learner's K reward slots are anonymous: nothing makes slot "serve_guest[0]" learn
-    guest 0's obligation (CNIRL trained on a party routinely permutes them). So slots are
+    guest 0's obligation (with CNIRL's default ``structured=false`` the slots are interchangeable
+    and a trained party routinely permutes them). So slots are
     not read by their labels. Each learned reward ``R_k(s)`` is regressed (least squares,
     over every cell) on an intercept, the scenario's domain reward ``D(s)`` and every
     *target map* the original norm file defines (``applies * target`` per distinct
@@ -77,7 +78,7 @@ if TYPE_CHECKING:  # the rest is imported where it is used: `normsim` builds thi
     from normsim.worlds import World
 
 EXPORT_SEED_OFFSET = 2_000_003  # held-out rollouts for the activation fit: their own seed stream
-SIGNS = {"obligation": 1.0, "prohibition": -1.0}
+SIGNED = ("obligation", "prohibition")  # the modalities a reward can be read as (sign from modality_sign)
 
 
 @dataclass
@@ -218,6 +219,7 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     """Write the norm file a trained model amounts to (see the module docstring); atomically."""
     from normsim.files import write_atomic
     from normsim.ontology import dump_yaml
+    from normsim.ontology.norms import modality_sign
     from normsim.training import load_model, read_model_info
     from normsim.worlds import make_world
 
@@ -241,7 +243,7 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     codes = statuses @ (1 << np.arange(len(fields)))  # [T, N] one integer per status combination
     found: list[dict[str, Any]] = []
     for f, (norm, _) in enumerate(forms):
-        for modality, sign in SIGNS.items():
+        for modality, sign in ((m, float(modality_sign(m))) for m in SIGNED):
             score = sign * U[:, f, :]
             groups, inverse, counts = np.unique(codes.ravel(), return_inverse=True, return_counts=True)
             means = np.bincount(inverse, weights=score.ravel()) / counts
@@ -308,6 +310,7 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
     mixture weights and soft Q at expert_beta. Per-instance Q's are separable in their sanction, so
     each candidate is solved once (one batched soft VI) and the mixture is additive per norm."""
     from normsim.expert import norm_weights
+    from normsim.ontology.norms import modality_sign
     from normsim.planning import solve_q
 
     factors = 2.0 ** np.linspace(-3, 3, steps)
@@ -315,7 +318,7 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
     cells = [tuple(c) for c in mdp.cells[states].tolist()]
     w = np.stack([norm_weights(exported, a, c) for a, c in zip(active, cells)])  # [T, K'+1], the expert's rule
     M, G = len(norms_out), len(factors)
-    base = np.array([SIGNS[n["modality"]] * n["sanction"] for n in norms_out])  # [M]
+    base = np.array([modality_sign(n["modality"]) * n["sanction"] for n in norms_out])  # [M]
     maps = exported.targets[1:].reshape(M, N, -1)  # [M, N, S]
     R = np.concatenate([exported.domain_reward[None], (base[:, None, None, None] * factors[None, :, None, None]
                                                        * maps[:, None]).reshape(M * G * N, -1)])

@@ -24,7 +24,6 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from normsim import provenance
 from normsim.demos import Demonstrations
@@ -32,6 +31,7 @@ from normsim.errors import CheckpointError, DemonstrationsError, NormsimError
 from normsim.evaluation.rollout import LearnerPolicy, rollout
 from normsim.files import FileRefused, folder_lock, lock_holder, read_regular, write_atomic
 from normsim.learners import Learner, get_learner
+from normsim.progress import progress
 from normsim.worlds import World
 
 MODEL_FORMAT = 1
@@ -343,8 +343,8 @@ def _loop(world: World, learner: Learner, config: TrainConfig, checkpoint: Path,
     """
     policy = LearnerPolicy(learner, world)
     good, good_iteration = _snapshot(learner.state_dict()), learner.iteration
-    bar = tqdm(total=config.iterations, initial=learner.iteration, desc=f"{config.learner}", unit="it",
-               disable=not config.progress, dynamic_ncols=True)
+    bar = progress(total=config.iterations, initial=learner.iteration, desc=f"{config.learner}", unit="it",
+                   disable=not config.progress, dynamic_ncols=True)
     try:
         with _interrupt_between_iterations() as interrupted, metrics_file.open("a") as log:
             while learner.iteration < config.iterations:

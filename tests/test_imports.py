@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "normsim"
 
 # Known, owned elsewhere: cli's export-norms command calls normsim.export, which reuses cli's
 # helpers. Being removed by the data-safety work; delete this entry with that change.
-KNOWN_CYCLES = {frozenset({"normsim.cli", "normsim.export"})}
+KNOWN_CYCLES: set[frozenset[str]] = set()  # none: a new cycle fails this test
 
 
 def module_name(path: Path) -> str:

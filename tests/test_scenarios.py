@@ -146,3 +146,28 @@ def test_validate_with_a_scenario_evaluates_every_cell(tmp_path):
 def test_shipped_files_validate():
     summaries, problems = validate_paths([str(ROOT / "scenarios"), str(ROOT / "norms")])
     assert problems == [] and len(summaries) == 6
+
+
+def test_the_ward_runs_through_every_command(tmp_path, capsys):
+    """The YAML-only scenario, by name, through validate, rollout --render, demos, train, evaluate and sweep."""
+    import imageio.v3 as iio
+
+    from normsim.cli import main
+
+    def run(*argv) -> str:
+        code = main([str(a) for a in argv])
+        out = capsys.readouterr()
+        assert code == 0, out.err
+        return out.out
+
+    assert "scenario hospital_ward, 3 patients, 1 fire_exit" in run("validate", WARD)
+    gif = tmp_path / "ward.gif"
+    out = run("rollout", "hospital_ward", "--episodes", 1, "--render", gif, "--json")
+    assert "answer_call" in out and "lower is better" in out
+    assert iio.imread(gif, index=None).shape[0] > 2
+    run("demos", "hospital_ward", "--episodes", 8, "--out", tmp_path / "d.npz")
+    run("train", "hospital_ward", "--demos", tmp_path / "d.npz", "--iterations", 3, "--out", tmp_path / "m")
+    assert "help" in run("evaluate", "hospital_ward", "--model", tmp_path / "m", "--episodes", 4)
+    run("sweep", "--scenario", "hospital_ward", "--learner", "cnirl", "--objects", 1, "--seeds", 0, "--demos", 5,
+        "--iterations", 3, "--eval-episodes", 3, "--out", tmp_path / "sweep")
+    assert (tmp_path / "sweep" / "results.csv").read_text().count("hospital_ward") == 1

@@ -5,11 +5,11 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Protocol
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from normsim.demos import Demonstrations
 from normsim.evaluation.metrics import judge, score
 from normsim.expert import NormExpert, NormMonitor
+from normsim.progress import progress as progress_bar
 from normsim.worlds import ROBOT, NormEnv, World, make_env, scripted_policy
 
 
@@ -88,7 +88,8 @@ def rollout(
     outcomes: list[dict[str, np.ndarray]] = []
     lengths, frames = [], []
     steps: dict[str, list] = {"states": [], "contexts": [], "actions": []}
-    for e in tqdm(range(episodes), desc="episodes", unit="ep", disable=not progress, leave=False):
+    bar = progress_bar(total=episodes, desc="episodes", unit="ep", disable=not progress, leave=False)
+    for e in range(episodes):
         s = episode_seed(seed, e)
         observations, _ = env.reset(seed=s)
         for i, (agent, policy) in enumerate(policies.items()):
@@ -119,6 +120,8 @@ def rollout(
             judging.finish()
         outcomes.append(judging.episode_counts())
         lengths.append(length)
+        bar.update(1)
+    bar.close()
     stacked = {key: np.stack([o[key] for o in outcomes]) for key in outcomes[0]} if outcomes else {}
     demos = None
     if record:

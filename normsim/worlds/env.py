@@ -39,7 +39,7 @@ class NormEnv(ParallelEnv):
         self.render_mode = render_mode
         self.kinds = world.kinds
         self.agent_of: dict[str, tuple[KindLayout, int]] = {
-            name: (k, i) for k in self.kinds.values() for i, name in enumerate(k.agent_names())
+            name: (k, i) for k in self.kinds.values() for i, name in enumerate(k.agents)
         }
         self.possible_agents = [ROBOT, *self.agent_of]
         self.agents: list[str] = []
@@ -61,6 +61,10 @@ class NormEnv(ParallelEnv):
         self._expressions = _compiled_declaration(world)
         self._policy_codes = {k.name: [np.array([k.spec.actions.index(a) for a in line.choices]) for line in k.spec.policy]
                               for k in self.kinds.values()}
+        self._rules = {k.name: _compiled_rules(k, self._expressions) for k in self.kinds.values()}
+        self._agent_kinds = [k for k in self.kinds.values() if k.spec.agent]
+        self._action_names = {k.name: np.asarray(k.spec.actions) for k in self._agent_kinds}
+        self._with_distance = {k.name for k in self.kinds.values() if _reads_distance(k.name, world)}
         self.np_random = np.random.default_rng()
         self._policy_random: dict[str, np.random.Generator] = {}
         self.t = 0
@@ -140,15 +144,15 @@ class NormEnv(ParallelEnv):
 
     def _human_actions(self, actions: dict[str, Any]) -> dict[str, np.ndarray]:
         """Per agent kind, each entity's action index this step (an agent that gave none takes its first action)."""
-        taken = {k.name: np.zeros(k.count, np.int64) for k in self.kinds.values() if k.spec.agent}
-        for agent, (layout, i) in self.agent_of.items():
-            value = actions.get(agent)
-            if value is None:
-                continue
-            value = int(value)
-            if not 0 <= value < len(layout.spec.actions):
-                raise ValueError(f"{agent} action {value} is outside its action space (0..{len(layout.spec.actions) - 1})")
-            taken[layout.name][i] = value
+        taken = {}
+        for layout in self._agent_kinds:
+            names = layout.agents
+            codes = np.array([actions.get(agent, 0) for agent in names], dtype=np.int64)
+            bad = np.flatnonzero((codes < 0) | (codes >= len(layout.spec.actions)))
+            if len(bad):
+                raise ValueError(f"{names[bad[0]]} action {codes[bad[0]]} is outside its action space "
+                                 f"(0..{len(layout.spec.actions) - 1})")
+            taken[layout.name] = codes
         return taken
 
     def _observations(self) -> dict[str, Any]:
@@ -157,12 +161,10 @@ class NormEnv(ParallelEnv):
         robot[0], robot[1] = x, y
         robot[2:] = self.context()
         obs: dict[str, Any] = {ROBOT: {"observation": robot, "action_mask": self._masks[self.state_index].copy()}}
-        for layout in self.kinds.values():
-            if layout.spec.agent:
-                fields = self.status[layout.name]
-                rows = np.stack([fields[f] for f in layout.status_names], axis=1).astype(np.float32) if layout.status_names \
-                    else np.zeros((layout.count, 0), np.float32)
-                obs.update(zip(layout.agent_names(), rows))
+        for layout in self._agent_kinds:
+            fields, names = self.status[layout.name], layout.status_names
+            rows = np.column_stack([fields[f] for f in names]).astype(np.float32) if names else np.zeros((layout.count, 0), np.float32)
+            obs.update(zip(layout.agents, rows))
         return obs
 
     def context(self) -> np.ndarray:
@@ -170,14 +172,12 @@ class NormEnv(ParallelEnv):
         parts = []
         for layout in self.world.context_kinds:
             fields = self.status[layout.name]
-            columns = []
-            for name, bounds in zip(layout.context_fields, layout.context_ranges):
-                value = fields[name].astype(np.float32)
-                if bounds is not None:
-                    value = np.clip((value - bounds[0]) / (bounds[1] - bounds[0]), 0.0, 1.0)
-                columns.append(value)
-            parts.append(np.stack(columns, axis=1).reshape(-1))
-        return np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
+            columns = [fields[name] if bounds is None else np.clip((fields[name] - bounds[0]) / (bounds[1] - bounds[0]), 0.0, 1.0)
+                       for name, bounds in zip(layout.context_fields, layout.context_ranges)]
+            parts.append(columns[0] if len(columns) == 1 else np.column_stack(columns).ravel())
+        if not parts:
+            return np.zeros(0, np.float32)
+        return (parts[0] if len(parts) == 1 else np.concatenate(parts)).astype(np.float32)
 
     # --- statuses -------------------------------------------------------------
     def _initial_status(self, layout: KindLayout) -> dict[str, np.ndarray]:
@@ -218,18 +218,19 @@ class NormEnv(ParallelEnv):
     def _apply_rules(self, layout: KindLayout) -> None:
         """The kind's rules in order; each sees what the rules before it set."""
         n, fields = layout.count, self.status[layout.name]
-        for index, rule in enumerate(layout.spec.rules):
-            at = ("entities", layout.name, "rules", index)
+        for when, probability, sets in self._rules[layout.name]:
             scope = self.scope(layout.name)
-            mask = np.asarray(self._expressions[at + ("when",)](scope, rows=n), bool)
-            if rule.probability != 1.0:  # drawn for every entity, so that the stream does not depend on `when`
-                p = self._expressions[at + ("probability",)](scope, rows=n) if isinstance(rule.probability, str) else rule.probability
+            mask = when(scope, rows=n)
+            if probability is not None:  # drawn for every entity, so that the stream does not depend on `when`
+                p = probability(scope, rows=n) if callable(probability) else probability
                 mask = mask & (self.np_random.random(n) < p)
             if not mask.any():
                 continue
-            new = {name: self._expressions[at + ("set", name)](scope, rows=n) for name in rule.set}
-            for name, value in new.items():
-                fields[name] = np.where(mask, value, fields[name]).astype(fields[name].dtype)
+            new = [(name, expr(scope, rows=n)) for name, expr in sets]
+            everywhere = mask.all()
+            for name, value in new:
+                old = fields[name]
+                fields[name] = (value if everywhere else np.where(mask, value, old)).astype(old.dtype, copy=False)
             self._changed(layout.name)
 
     def scripted_action(self, agent: str) -> int:
@@ -257,10 +258,17 @@ class NormEnv(ParallelEnv):
         return chosen
 
     def _changed(self, kind: str | None = None) -> None:
-        """Statuses or the step changed: expression scopes, scripted choices and norm switches are stale."""
-        self._scopes = {}
+        """Statuses (of ``kind``, or the robot and the step) changed: what was computed from them is stale.
+
+        A kind's scope holds its status arrays by reference, so a rule's update shows through it;
+        only a single entity (scalars) or a kind whose scope carries ``distance`` is rebuilt.
+        """
         self._scripted = {}
         self._switches = {}
+        if kind is None or self.kinds[kind].spec.single:
+            self._scopes = {}
+        elif kind in self._with_distance:
+            self._scopes.pop(kind, None)
 
     def norm_switches(self, world: World | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per norm of ``world`` (this env's by default; another norm file's to audit): where its
@@ -281,11 +289,12 @@ class NormEnv(ParallelEnv):
 
     def scope(self, kind: str | None) -> dict[str, Any]:
         """The names every expression sees now, with ``self`` bound to all entities of ``kind`` (arrays of [n])."""
-        if kind in self._scopes:
-            return self._scopes[kind]
+        scope = self._scopes.get(kind)
+        if scope is not None:
+            return scope
         if None not in self._scopes:
             x, y = self.robot_cell
-            base: dict[str, Any] = {"robot": {"x": x, "y": y, "at_goal": bool(self._terminal[self.state_index])},
+            base: dict[str, Any] = {"robot": {"x": x, "y": y, "at_goal": self._terminal[self.state_index]},
                                     "t": self.t, "N": self.world.scenario.objects, "params": self._params}
             for layout in self.kinds.values():
                 fields = self.status.get(layout.name)
@@ -294,14 +303,14 @@ class NormEnv(ParallelEnv):
             self._scopes[None] = base
         scope = self._scopes[None]
         if kind is not None:
-            layout = self.kinds[kind]
-            fields = dict(self.status[kind])
-            x, y = self.robot_cell
-            fields["distance"] = np.hypot(fields["x"] - x, fields["y"] - y)
+            fields = self.status[kind]
+            if kind in self._with_distance:
+                x, y = self.robot_cell
+                fields = {**fields, "distance": np.hypot(fields["x"] - x, fields["y"] - y)}
             scope = {**scope, "self": fields}
             taken = self.actions_taken.get(kind)
             if taken is not None:
-                scope["action"] = np.asarray(layout.spec.actions)[taken]
+                scope["action"] = self._action_names[kind][taken]
             self._scopes[kind] = scope
         return scope
 
@@ -385,6 +394,25 @@ def _status_space(layout: KindLayout) -> spaces.Box:
         low.append(bounds[0])
         high.append(bounds[1])
     return spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
+
+
+def _compiled_rules(layout: KindLayout, expressions: dict[tuple, Any]) -> list[tuple[Any, Any, list[tuple[str, Any]]]]:
+    """Per rule: its ``when``, its probability (None when 1, a number, or an expression) and its ``set`` expressions."""
+    rules = []
+    for index, rule in enumerate(layout.spec.rules):
+        at = ("entities", layout.name, "rules", index)
+        probability = None if rule.probability == 1.0 else (
+            expressions[at + ("probability",)] if isinstance(rule.probability, str) else float(rule.probability))
+        rules.append((expressions[at + ("when",)], probability, [(name, expressions[at + ("set", name)]) for name in rule.set]))
+    return rules
+
+
+def _reads_distance(kind: str, world: World) -> bool:
+    """Whether any expression that binds ``self`` to this kind reads ``self.distance`` (else it is never computed)."""
+    norms = [world.norm_set.compiled(n, field) for n, norm in enumerate(world.norm_set.norms) if norm.for_each == kind
+             for field in ("activation", "deactivation")]
+    declared = [expr for path, expr in world.scenario.expressions.items() if path[:2] == ("entities", kind)]
+    return any(expr.vector is not None and ("self", "distance") in expr.vector.fields for expr in norms + declared)
 
 
 def _compiled_declaration(world: World) -> dict[tuple, Any]:

@@ -59,10 +59,12 @@ class KindLayout:
             return f"1 {self.name}"
         return f"{self.count} {self.name}{'es' if self.name.endswith(('s', 'x', 'ch', 'sh')) else 's'}"
 
-    def agent_names(self) -> list[str]:
+    @cached_property
+    def agents(self) -> tuple[str, ...]:
+        """Its entities' PettingZoo agent names (none unless ``agent: true``)."""
         if not self.spec.agent:
-            return []
-        return [self.name] if self.spec.single else [f"{self.name}_{i}" for i in range(self.count)]
+            return ()
+        return (self.name,) if self.spec.single else tuple(f"{self.name}_{i}" for i in range(self.count))
 
 
 @dataclass(frozen=True)
