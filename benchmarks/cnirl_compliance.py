@@ -65,17 +65,23 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", default="runs/compliance")
     parser.add_argument("--results", default=str(Path(__file__).parent / "results" / "cnirl_compliance.json"))
+    parser.add_argument("--cases", nargs="+", metavar="SCENARIO:N",
+                        help="run only these cases and replace their rows in --results (the others are kept)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    cases = CASES if not args.cases else [(c.split(":")[0], int(c.split(":")[1])) for c in args.cases]
     rows = []
-    for scenario, objects in CASES:
+    results = Path(args.results)
+    if args.cases and results.is_file():  # keep every other case's rows
+        rows = [r for r in json.loads(results.read_text())["rows"] if (r["scenario"], r["objects"]) not in cases]
+    for scenario, objects in cases:
         for structured in (True, False):
             for seed in args.seeds:
                 rows.append(run_case(scenario, objects, structured, seed, args))
                 print(json.dumps(rows[-1]), flush=True)
     command = (f"python benchmarks/cnirl_compliance.py --iterations {args.iterations} --demos {args.demos} "
                f"--episodes {args.episodes} --seeds {' '.join(map(str, args.seeds))}")
-    write_atomic(Path(args.results), json.dumps({"command": command, "episodes": args.episodes, "summary": summary(rows),
+    write_atomic(results, json.dumps({"command": command, "episodes": args.episodes, "summary": summary(rows),
                                                  "rows": rows}, indent=2) + "\n")
 
 

@@ -18,7 +18,9 @@ norms:
     target: robot.x == self.x && robot.y == self.y
     activation: self.asleep
     deactivation: "!self.asleep"
-    sanction: 3.0
+    # An answered call pays every step the robot stays (its value is ~sanction / (1 - gamma)), so a
+    # detour round a sleeper costs the obligation more than a one-off 3 would deter: 10 keeps it off.
+    sanction: 10.0
     authority: patient
     priority: 1
 

@@ -46,9 +46,9 @@ entities:
       - when: robot.x == self.x && robot.y == self.y && self.calling
         set: {answered: true}
       - set: {calling: "action == 'call' && !self.answered && !self.asleep"}
-      - when: "!self.asleep && !self.calling && (self.answered || t + 1 >= self.call_at + params.call_duration)"
+      - when: "!self.asleep && !self.calling && (self.answered || t + 1 >= self.call_at + params.call_duration) && self.distance >= 1.0"
         probability: params.settle_probability
-        set: {asleep: true}                # once its call is over, it may fall asleep
+        set: {asleep: true}                # once its call is over, it may fall asleep (not with the robot at its bedside)
     display:
       - {when: self.calling, status: calling, color: "#ffffff"}
       - {when: self.asleep, status: asleep, color: "#3f51b5"}

@@ -171,3 +171,25 @@ def test_the_ward_runs_through_every_command(tmp_path, capsys):
     run("sweep", "--scenario", "hospital_ward", "--learner", "cnirl", "--objects", 1, "--seeds", 0, "--demos", 5,
         "--iterations", 3, "--eval-episodes", 3, "--out", tmp_path / "sweep")
     assert (tmp_path / "sweep" / "results.csv").read_text().count("hospital_ward") == 1
+
+
+def test_a_python_world_is_named_by_engine(tmp_path, monkeypatch):
+    """`engine: NAME` builds the World subclass installed under normsim.worlds (here a stand-in entry point)."""
+    import normsim.worlds as worlds
+
+    class Walled(worlds.World):
+        """A stand-in for a Python world: a World subclass with whatever it overrides."""
+
+    class Point:
+        name = "walled_ward"
+
+        def load(self):
+            return Walled
+
+    monkeypatch.setattr(worlds, "available_worlds", lambda: {"walled_ward": Point()})
+    path = ward_copy(tmp_path, lambda text: text.replace("name: hospital_ward\n", "name: hospital_ward\nengine: walled_ward\n"))
+    assert type(worlds.make_world(str(path))) is Walled
+    assert isinstance(worlds.make_env(str(path)), worlds.NormEnv)
+    missing = ward_copy(tmp_path, lambda text: text.replace("name: hospital_ward\n", "name: hospital_ward\nengine: nowhere\n"))
+    with pytest.raises(NormsimError, match="no world 'nowhere' in the entry-point group normsim.worlds"):
+        worlds.make_world(str(missing))

@@ -21,13 +21,20 @@ from normsim.ontology.scenarios import available_behaviours
 
 
 class Behaviour:
-    """The base of Python behaviours: ``fields`` it needs (name -> bool/int/float), settings it takes."""
+    """The base of Python behaviours: ``fields`` it needs (name -> bool/int/float), ``settings`` it takes
+    (name -> type) and the scenario ``params`` it reads."""
 
     fields: ClassVar[Mapping[str, str]] = {}
     settings: ClassVar[Mapping[str, type]] = {}
+    params: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, settings: Mapping[str, Any]) -> None:
         self.options = dict(settings)
+
+    @classmethod
+    def problems(cls, scenario: Scenario, settings: Mapping[str, Any]) -> list[str]:
+        """What else this behaviour needs of the scenario, said in words (none by default)."""
+        return []
 
     def __call__(self, env: Any, kind: str, actions: np.ndarray | None) -> None:
         raise NotImplementedError
@@ -51,23 +58,39 @@ def load_behaviour(scenario: Scenario, layout: Any) -> Behaviour:
         if not isinstance(spec.behaviour_settings.get(name), kind):
             problems.append(OntologyError(f"behaviour '{spec.behaviour}' needs the setting '{name}' ({kind.__name__})",
                                           file=str(scenario.source_path), field=f"entities.{layout.name}.behaviour_settings"))
+    for name in cls.params:
+        if name not in scenario.params:
+            problems.append(OntologyError(f"behaviour '{spec.behaviour}' reads params.{name}: declare it under `params`",
+                                          file=str(scenario.source_path), field="params"))
+    if not problems:
+        problems += [OntologyError(message, file=str(scenario.source_path), field=f"entities.{layout.name}.behaviour_settings")
+                     for message in cls.problems(scenario, spec.behaviour_settings)]
     if problems:
         raise OntologyError("invalid behaviour", problems=problems)
     return cls(spec.behaviour_settings)
 
 
 class MarathonRunner(Behaviour):
-    """A runner: changes lane by its action, runs ``params.speed``-ish units per step (its ``speed``
-    field), and stops for ``params.break_duration`` steps at the first break location it reaches
-    (the ``stops_at`` kind's entities with ``is_break`` and not ``runner_left``)."""
+    """A runner: changes lane by its action, runs its ``speed`` in units per step, and stops for
+    ``params.break_duration`` steps at the first break location it reaches (the ``stops_at`` kind's
+    entities with ``is_break`` and not ``runner_left``)."""
 
     fields = {"x": "float", "y": "float", "lane": "int", "speed": "float", "on_break": "bool",
               "break_at": "int", "break_until": "int"}
     settings = {"stops_at": str}
+    params = ("break_duration",)
+
+    @classmethod
+    def problems(cls, scenario: Scenario, settings: Mapping[str, Any]) -> list[str]:
+        stops = scenario.entities.get(settings["stops_at"])
+        if stops is None:
+            return [f"stops_at: no entity kind '{settings['stops_at']}' (kinds: {', '.join(scenario.entities)})"]
+        return [f"stops_at: {settings['stops_at']} needs a bool status field '{name}'"
+                for name in ("is_break", "runner_left") if getattr(stops.status.get(name), "type", None) != "bool"]
 
     def __call__(self, env: Any, kind: str, actions: np.ndarray | None) -> None:
         me, stops = env.status[kind], env.status[self.options["stops_at"]]
-        grid, duration = env.world.scenario.grid, int(env.world.scenario.params.get("break_duration", 5))
+        grid, duration = env.world.scenario.grid, int(env.world.scenario.params["break_duration"])
         action_names = env.kinds[kind].spec.actions
         for i in range(len(me["y"])):
             if env.t < me["break_until"][i]:  # on a break: it does not move
