@@ -1,4 +1,11 @@
 # Norms of a care robot on a night ward (scenarios/hospital_ward.yaml).
+# Life cycle: a period of answer_call that ends unfulfilled because the patient stopped calling is `dropped`
+# (before deadlines existed it counted as violated). The scenario's metrics count fulfilled
+# periods and prohibition violations only, so the paper's rates are unchanged; no deadline is
+# added, as one would make the expert serve the earliest deadline first instead of the nearest.
+# answer_call and let_sleep share a bedside at priority 1 but are never active together (a
+# sleeping patient does not call); declared so that `normsim validate --strict` accepts the file.
+conflicts: priority
 norms:
   - id: answer_call
     description: Go to a patient who calls, while the call lasts.

@@ -1,5 +1,12 @@
 # Norms of a supply car behind a marathon runner (CNIRL paper, V-B).
 # One instance of each norm per supply location on the track.
+# Life cycle: a period of supply_runner that ends unfulfilled because the runner left is `dropped`
+# (before deadlines existed it counted as violated). The scenario's metrics count fulfilled
+# periods and prohibition violations only, so the paper's rates are unchanged; no deadline is
+# added, as one would make the expert serve the earliest deadline first instead of the nearest.
+# supply_runner and do_not_interrupt share a location's cells at priority 1, for a runner that
+# takes a break or passes by (not both): declared so that `normsim validate --strict` accepts the file.
+conflicts: priority
 norms:
   - id: supply_runner
     description: Be at a supply location while the runner takes a break there, until the runner leaves.

@@ -16,7 +16,7 @@ from normsim.errors import MAX_LINE, NormsimError, bounded
 def cmd_validate(args: argparse.Namespace) -> int:
     from normsim.validate import main_validate
 
-    return main_validate(args.paths, args.scenario)
+    return main_validate(args.paths, args.scenario, strict=args.strict)
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
@@ -312,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check norm and scenario files")
     p.add_argument("paths", nargs="+", help="files or folders (every YAML file inside)")
     p.add_argument("--scenario", help="check norm files as this scenario's norms (its vocabulary, every cell)")
+    p.add_argument("--strict", action="store_true", help="treat warnings (e.g. an undeclared obligation/prohibition clash) as errors: exit 2")
 
     p = sub.add_parser("demos", help="write expert demonstrations")
     cliargs.scenario_args(p)

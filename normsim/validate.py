@@ -8,39 +8,58 @@ its schema and syntax; with ``--scenario`` it is checked as that scenario's norm
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from normsim.errors import NormsimError, OntologyError, bounded
-from normsim.ontology.norms import NormSet, norms_from_doc
+import numpy as np
+
+from normsim.ontology.norms import NormSet, conflict_warnings, norms_from_doc
 from normsim.ontology.scenarios import Scenario, load_scenario, scenario_from_doc
 from normsim.ontology.yamlio import load_yaml
 
 YAML_SUFFIXES = (".yaml", ".yml")
 
 
-def validate_paths(paths: list[str], scenario: str | None = None) -> tuple[list[str], list[str]]:
-    """Summary lines (one per good file) and problem lines (``FILE:LINE:COL: field: message``).
+@dataclass
+class Validation:
+    """What ``normsim validate`` found: summary lines (one per good file), problem lines
+    (``FILE:LINE:COL: field: message``) and warning lines (``FILE:LINE:COL: warning: ...``)."""
 
-    ``scenario`` (a name or path): norm files are checked as that scenario's norms.
-    """
-    summaries: list[str] = []
-    problems: list[str] = []
-    for file in _expand(paths, problems):
+    summaries: list[str] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def validate(paths: list[str], scenario: str | None = None) -> Validation:
+    """Check every file; ``scenario`` (a name or path): norm files are checked as that scenario's norms."""
+    found = Validation()
+    for file in _expand(paths, found.problems):
         try:
-            summaries.append(_validate_file(file, scenario))
+            summary, warnings = _validate_file(file, scenario)
         except NormsimError as exc:
-            problems += [str(p) for p in exc.flatten()]
-    return summaries, problems
+            found.problems += [str(p) for p in exc.flatten()]
+            continue
+        found.summaries.append(summary)
+        found.warnings += [w for w in warnings if w not in found.warnings]  # a norm file shared by two scenarios warns once
+    return found
 
 
-def main_validate(paths: list[str], scenario: str | None = None) -> int:
-    """Print summaries to stdout and problems to stderr; 0 if every file is good, else 2."""
-    summaries, problems = validate_paths(paths, scenario)
-    for line in summaries:
+def validate_paths(paths: list[str], scenario: str | None = None) -> tuple[list[str], list[str]]:
+    """Summary lines and problem lines (``validate(...)`` without its warnings)."""
+    found = validate(paths, scenario)
+    return found.summaries, found.problems
+
+
+def main_validate(paths: list[str], scenario: str | None = None, strict: bool = False) -> int:
+    """Print summaries to stdout, problems and warnings to stderr; 0 if every file is good, else 2
+    (``strict``: warnings count as problems)."""
+    found = validate(paths, scenario)
+    for line in found.summaries:
         print(line)
-    for line in bounded(problems):
+    for line in bounded(found.problems + found.warnings):
         print(line, file=sys.stderr)
-    return 2 if problems else 0
+    return 2 if found.problems or (strict and found.warnings) else 0
 
 
 def _expand(paths: list[str], problems: list[str]) -> list[str]:
@@ -62,16 +81,18 @@ def _expand(paths: list[str], problems: list[str]) -> list[str]:
     return files
 
 
-def _validate_file(file: str, scenario: str | None) -> str:
+def _validate_file(file: str, scenario: str | None) -> tuple[str, list[str]]:
     doc = load_yaml(file)
     data = doc.data if isinstance(doc.data, dict) else {}
     if "entities" in data:
-        return _scenario_summary(file, _built(scenario_from_doc(doc)))
+        world = _built(scenario_from_doc(doc))
+        return _scenario_summary(file, world), _world_warnings(world)
     if "norms" in data:
         if scenario is None:
-            return _norms_summary(file, norms_from_doc(doc))
+            norm_set = norms_from_doc(doc)
+            return _norms_summary(file, norm_set), conflict_warnings(norm_set)
         built = _built(load_scenario(scenario, {"norms": str(Path(file).resolve())}))
-        return _norms_summary(file, built.norm_set) + f", as the norms of {built.scenario.name}"
+        return _norms_summary(file, built.norm_set) + f", as the norms of {built.scenario.name}", _world_warnings(built)
     line, col = doc.positions.locate(())
     raise OntologyError("neither a norm file (no `norms:`) nor a scenario (no `entities:`)", file=file, line=line, col=col)
 
@@ -83,6 +104,19 @@ def _built(scenario: Scenario):
     world = World(scenario)
     world.targets, world.activation_size  # noqa: B018  (evaluated for their checks)
     return world
+
+
+def _world_warnings(world) -> list[str]:
+    """Conflict warnings with the world's targets: instances of the two norms that share target cells."""
+    blocks = dict(world.norm_blocks)
+
+    def overlap(o: int, p: int, same_entity_too: bool) -> bool:
+        shared = world.target_overlap[blocks[o], blocks[p]]
+        if not same_entity_too and shared.shape[0] == shared.shape[1]:
+            shared = shared & ~np.eye(len(shared), dtype=bool)  # one entity's two instances are never active together
+        return bool(shared.any())
+
+    return conflict_warnings(world.norm_set, overlap)
 
 
 def _norms_summary(file: str, norm_set: NormSet) -> str:

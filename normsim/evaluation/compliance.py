@@ -6,11 +6,14 @@ the norm instances on and off on the state and context the robot acted on (befor
 inner step), then judges the robot's arrival (after it). The robot's ``infos`` then carry::
 
     infos["robot"]["norms"] = {
-        "events": [{"event": "activated" | "deactivated" | "fulfilled" | "violated",
+        "events": [{"event": "activated" | "deactivated" | "fulfilled" | "violated" | "dropped" | "used",
                     "norm": "serve_guest", "entity": 1}, ...],   # this step's, in order
         "active": [{"norm": "serve_guest", "entity": 1}, ...],   # instances active when the robot acted
     }
 
+Each activation period ends ``fulfilled``, ``violated`` (a prohibition reached, or an
+obligation's deadline passed) or ``dropped`` (an obligation deactivated before either);
+``used`` names a permission that lifted a prohibition the robot would have violated there.
 On the last step of an episode the events also hold the end-of-episode verdicts (open
 prohibitions are fulfilled). ``report()`` gives the counts over every episode since the
 wrapper was made, in the form of ``rollout(...).norms``.

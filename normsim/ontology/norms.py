@@ -31,7 +31,12 @@ NORM_EXPRESSIONS: dict[str, tuple[bool, tuple[type, ...]]] = {
     "target": (True, (bool, int, float)),
     "activation": (False, (bool,)),
     "deactivation": (False, (bool,)),
+    "deadline": (False, (int,)),  # optional: steps from activation, evaluated when an instance activates
 }
+# Optional expression fields: absent from a norm, they are not compiled.
+OPTIONAL_EXPRESSIONS = ("deadline",)
+ConflictRule = Literal["priority", "prohibition_wins", "obligation_wins"]
+DEFAULT_CONFLICTS: str = "priority"
 
 # Where a node path was written: (file, line, col).
 Locate = Callable[[NodePath], tuple[str | None, int | None, int | None]]
@@ -82,6 +87,14 @@ class Norm(FrozenModel):
     sanction: float = Field(ge=0, allow_inf_nan=False)
     authority: str
     priority: int = Field(ge=1)
+    deadline: Annotated[int, Field(ge=1)] | str | None = None  # obligations: steps from activation (int or CEL int)
+    lifts: tuple[str, ...] = ()  # permissions: the prohibitions that do not bite where this permission holds
+    repair: str | None = None  # obligations, prohibitions: the norm whose instance a violation activates
+
+    def expression(self, field: str) -> str | None:
+        """The CEL text of an expression field (an int deadline as its literal); None when absent."""
+        value = getattr(self, field)
+        return None if value is None else str(value)
 
     @field_validator("id")
     @classmethod
@@ -108,6 +121,7 @@ class NormSet(FrozenModel):
     """The norms of one file, with their compiled expressions."""
 
     norms: tuple[Norm, ...] = Field(min_length=1)
+    conflicts: ConflictRule | None = None  # None: the default rule (priority), not declared
     _source: Path | None = PrivateAttr(default=None)
     _file: str | None = PrivateAttr(default=None)
     _positions: PositionMap | None = PrivateAttr(default=None)
@@ -135,6 +149,11 @@ class NormSet(FrozenModel):
     def ids(self) -> tuple[str, ...]:
         return tuple(norm.id for norm in self.norms)
 
+    @property
+    def conflict_rule(self) -> str:
+        """The declared conflict rule, or the default."""
+        return self.conflicts or DEFAULT_CONFLICTS
+
     def index_of(self, norm: int | str) -> int:
         """The position of a norm given by position or id."""
         if isinstance(norm, int):
@@ -159,7 +178,7 @@ class NormSet(FrozenModel):
         static, returns = NORM_EXPRESSIONS[field]
         pos = self._positions.values.get(path) if self._positions else None
         return compile_expression(
-            getattr(norm, field), file=self._file, field=field_name(path), allowed=vocabulary,
+            norm.expression(field), file=self._file, field=field_name(path), allowed=vocabulary,
             static=static, kind=norm.for_each, pos=pos, returns=returns,
         )
 
@@ -271,6 +290,8 @@ def _check_norms(norm_set: NormSet, entity_kinds: Collection[str] | None, locate
             message = f"'{norm.for_each}' is not an entity kind here (kinds: {kinds}){hint(norm.for_each, entity_kinds)}"
             problems.append(_problem(("norms", index, "for_each"), message, locate))
         for field in NORM_EXPRESSIONS:
+            if norm.expression(field) is None:
+                continue
             # With an unknown kind every self.<field> would be flagged too: check syntax only.
             vocabulary = norm_set._vocabulary if known_kind else None
             try:
@@ -280,4 +301,98 @@ def _check_norms(norm_set: NormSet, entity_kinds: Collection[str] | None, locate
                 continue
             if known_kind:
                 norm_set._compiled[(index, field)] = compiled
+    return problems + _check_links(norm_set, locate)
+
+
+def _check_links(norm_set: NormSet, locate: Locate) -> list[NormsimError]:
+    """The fields that name other norms or belong to one modality: deadline, lifts, repair."""
+    problems: list[NormsimError] = []
+    by_id = {norm.id: norm for norm in norm_set.norms}
+    for index, norm in enumerate(norm_set.norms):
+        at = ("norms", index)
+        if norm.deadline is not None and norm.modality != "obligation":
+            problems.append(_problem(at + ("deadline",), f"a deadline is for obligations only ('{norm.id}' is {_a(norm.modality)})", locate))
+        if norm.lifts and norm.modality != "permission":
+            problems.append(_problem(at + ("lifts",), f"only a permission lifts prohibitions ('{norm.id}' is {_a(norm.modality)})", locate))
+        for k, lifted in enumerate(norm.lifts):
+            if lifted not in by_id:
+                problems.append(_problem(at + ("lifts", k), f"lifts unknown norm '{lifted}'{hint(lifted, by_id)}", locate))
+            elif by_id[lifted].modality != "prohibition":
+                problems.append(_problem(at + ("lifts", k), f"lifts '{lifted}', {_a(by_id[lifted].modality)}: a permission lifts prohibitions only", locate))
+        if norm.repair is None:
+            continue
+        repair = by_id.get(norm.repair)
+        if norm.modality == "permission":
+            problems.append(_problem(at + ("repair",), "a permission is never violated: repair is for obligations and prohibitions", locate))
+        elif repair is None:
+            problems.append(_problem(at + ("repair",), f"repair names unknown norm '{norm.repair}'{hint(norm.repair, by_id)}", locate))
+        elif repair.for_each != norm.for_each:
+            problems.append(_problem(at + ("repair",), f"repair '{repair.id}' binds to {repair.for_each or 'no kind'}, '{norm.id}' to "
+                                     f"{norm.for_each or 'no kind'}: a repair activates the instance for the same entity, so both need the same for_each", locate))
+    return problems + _repair_loops(norm_set, locate)
+
+
+def conflict_warnings(norm_set: NormSet, overlap: Callable[[int, int, bool], bool] | None = None) -> list[str]:
+    """``FILE:LINE:COL: warning: ...`` for each obligation and prohibition of equal priority that can be active
+    together with overlapping targets while the file relies on the default ``conflicts`` rule.
+
+    ``overlap(o, p, same_entity_too)``: whether norm o's and norm p's instances share target cells (a world's
+    tables); without it, the same kind and the same target text. Two norms of one kind whose activations are
+    each other's negation are never active together for one entity.
+    """
+    if norm_set.conflicts is not None:
+        return []
+    norms = norm_set.norms
+    warnings = []
+    for o, obligation in enumerate(norms):
+        for p, prohibition in enumerate(norms):
+            if (obligation.modality, prohibition.modality) != ("obligation", "prohibition") or obligation.priority != prohibition.priority:
+                continue
+            exclusive = obligation.for_each is not None and obligation.for_each == prohibition.for_each and \
+                _negations(obligation.activation, prohibition.activation)
+            if overlap is None:
+                clash = not exclusive and obligation.for_each == prohibition.for_each and obligation.target == prohibition.target
+            else:
+                clash = overlap(o, p, not exclusive)
+            if clash:
+                warnings.append(_conflict_warning(norm_set, o, p))
+    return warnings
+
+
+def _conflict_warning(norm_set: NormSet, o: int, p: int) -> str:
+    def where(index: int) -> tuple[str, int | None, int | None]:
+        line, col = norm_set._positions.locate(("norms", index)) if norm_set._positions else (None, None)
+        return norm_set._file or "<norms>", line, col
+
+    file, line, col = where(o)
+    p_file, p_line, _ = where(p)
+    obligation, prohibition = norm_set.norms[o], norm_set.norms[p]
+    return (f"{file}:{line}:{col}: warning: obligation '{obligation.id}' and prohibition '{prohibition.id}' ({p_file}:{p_line}) "
+            f"can be active together on shared target cells at equal priority {obligation.priority}: declare `conflicts:` "
+            f"(priority, the default, keeps both; prohibition_wins; obligation_wins)")
+
+
+def _negations(a: str, b: str) -> bool:
+    """Whether one activation is written as the other's negation (``x`` and ``!x`` or ``!(x)``)."""
+    a, b = (text.replace(" ", "") for text in (a, b))
+    return any(y in (f"!{x}", f"!({x})") for x, y in ((a, b), (b, a)))
+
+
+def _a(modality: str) -> str:
+    return f"an {modality}" if modality == "obligation" else f"a {modality}"
+
+
+def _repair_loops(norm_set: NormSet, locate: Locate) -> list[NormsimError]:
+    """A repair chain that comes back to a norm (a -> b -> a) would repair forever."""
+    repairs = {norm.id: norm.repair for norm in norm_set.norms}
+    problems, reported = [], set()
+    for index, norm in enumerate(norm_set.norms):
+        chain = [norm.id]
+        while repairs.get(chain[-1]) in repairs and repairs[chain[-1]] not in chain:
+            chain.append(repairs[chain[-1]])
+        loop_back = repairs.get(chain[-1])
+        if loop_back == norm.id and norm.id not in reported:
+            reported.update(chain)
+            message = f"repair chain loops: {' -> '.join(chain + [norm.id])}"
+            problems.append(_problem(("norms", index, "repair"), message, locate))
     return problems

@@ -337,10 +337,11 @@ class NormEnv(ParallelEnv):
     def active_reward_map(self) -> np.ndarray | None:
         """[width, height] reward of the robot's current mixture, if an expert is attached."""
         weights = getattr(self, "reward_weights", None)
+        table = self.world.expert_reward_table  # the expert's rows, lifted prohibitions included
         if weights is None:
-            weights = np.zeros(len(self.world.rewards))
+            weights = np.zeros(len(table))
             weights[0] = 1.0
-        rewards = weights @ self.world.expert_rewards  # [S]
+        rewards = weights @ table  # [S]
         grid = self.world.scenario.grid
         return rewards.reshape(grid.height, grid.width).T
 

@@ -289,6 +289,37 @@ class World:
         return np.vstack([self.domain_reward[None, :], scale[:, None] * self.targets[1:]])
 
     @cached_property
+    def deadline_expressions(self) -> tuple[tuple[slice, str | None, CompiledExpression], ...]:
+        """Per norm with a ``deadline``: its instances' slice, its kind, its compiled deadline (steps from activation)."""
+        ns = self.norm_set
+        return tuple((block, ns.norms[n].for_each, ns.compiled(n, "deadline"))
+                     for n, block in self.norm_blocks if ns.norms[n].deadline is not None)
+
+    @cached_property
+    def lift_pairs(self) -> tuple[tuple[int, int], ...]:
+        """(prohibition instance, permission instance) pairs, 0-based, where the permission's ``lifts`` names the
+        prohibition: the same entity when both bind to one kind, else every pair."""
+        pairs = []
+        for m, permission in enumerate(self.instances):
+            for j, prohibition in enumerate(self.instances):
+                same_kind = permission.kind is not None and permission.kind == prohibition.kind
+                if prohibition.norm.id in permission.norm.lifts and (not same_kind or permission.local == prohibition.local):
+                    pairs.append((j, m))
+        return tuple(pairs)
+
+    @cached_property
+    def expert_reward_table(self) -> np.ndarray:
+        """[K + 1 + L, S]: ``expert_rewards``, then per lift pair the prohibition's reward off the permission's target."""
+        lifted = [self.expert_rewards[1 + j] * (1.0 - self.targets[1 + m]) for j, m in self.lift_pairs]
+        return np.vstack([self.expert_rewards, *lifted]) if lifted else self.expert_rewards
+
+    @cached_property
+    def target_overlap(self) -> np.ndarray:
+        """[K, K] bool: instances whose targets are both above 0 on some cell (where an obligation and a prohibition clash)."""
+        positive = (self.targets[1:] > 0).astype(np.float64)
+        return (positive @ positive.T) > 0
+
+    @cached_property
     def instance_cells(self) -> np.ndarray:
         """[K, 2] float: the cell of each instance's entity (NaN for a global instance)."""
         cells = np.full((len(self.instances), 2), np.nan)
