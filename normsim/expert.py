@@ -73,10 +73,8 @@ class NormMonitor:
     def __post_init__(self) -> None:
         for norm in self.world.norm_set.norms:
             self.tallies.setdefault(norm.id, NormTally(norm.modality))
-        ids = self.world.norm_set.ids
         self._repair_to = _repair_targets(self.world)
         self._lifters = _lifters(self.world)
-        self._norm_rows = np.array([ids.index(i.norm.id) for i in self.world.instances], np.int64)
         self.reset()
 
     def reset(self) -> None:

@@ -99,6 +99,13 @@ def test_a_deadline_turns_a_late_service_into_a_violation(tmp_path):
     assert with_deadline["dropped"] == without["dropped"]
 
 
+def test_a_cel_deadline_is_evaluated_when_the_instance_activates(tmp_path):
+    as_int = party(tmp_path, SERVE.replace("priority: 1\n", "priority: 1\n    deadline: 4\n") + DISTURB, name="int")
+    as_cel = party(tmp_path, SERVE.replace("priority: 1\n", "priority: 1\n    deadline: params.want_duration - 6\n") + DISTURB, name="cel")
+    counts = [rollout(world, episodes=20, seed=3).norms["serve_guest"] for world in (as_int, as_cel)]  # want_duration: 10
+    assert counts[0] == counts[1] and counts[0]["violated"] > 0
+
+
 def test_an_obligation_deactivated_before_fulfilment_is_dropped(tmp_path):
     world = party(tmp_path, SERVE + DISTURB)
     report = rollout(world, RandomRobot(), episodes=20, seed=0).norms["serve_guest"]
@@ -217,6 +224,8 @@ def test_validate_sees_no_clash_between_one_entitys_exclusive_norms(tmp_path):
     (SERVE + DISTURB + LIFT_GUEST_0.replace("[do_not_disturb]", "[do_not_disturbb]"), "32:13", "lifts unknown norm 'do_not_disturbb'"),
     (SERVE.replace("priority: 1\n", "priority: 1\n    repair: do_not_disturb\n")
      + DISTURB.replace("priority: 1\n", "priority: 1\n    repair: serve_guest\n"), "12:5", "repair chain loops: serve_guest -> do_not_disturb -> serve_guest"),
+    (SERVE + DISTURB.replace("priority: 1\n", "priority: 1\n    repair: tidy_up\n") + LEAVE.replace("leave_guest", "tidy_up").replace(
+        "    for_each: guest\n", "").replace("self.x", "0").replace("self.y", "0"), "22:5", "repair 'tidy_up' binds to no kind, 'do_not_disturb' to guest"),
 ])
 def test_bad_links_are_errors_at_their_place(tmp_path, text, where, message):
     path = tmp_path / "bad.yaml"
@@ -225,6 +234,13 @@ def test_bad_links_are_errors_at_their_place(tmp_path, text, where, message):
         load_norms(path)
     problems = [str(p) for p in caught.value.flatten()]
     assert any(p.startswith(f"{path}:{where}: ") and message in p for p in problems), problems
+
+
+def test_a_deadline_must_be_an_int(tmp_path):
+    with pytest.raises(OntologyError) as caught:
+        party(tmp_path, SERVE.replace("priority: 1\n", "priority: 1\n    deadline: self.wants\n") + DISTURB)
+    (problem,) = [str(p) for p in caught.value.flatten()]
+    assert ":12:15: norms[0].deadline:" in problem and "int" in problem, problem
 
 
 def test_an_unknown_conflict_rule_is_an_error_at_its_place(tmp_path):
