@@ -80,7 +80,8 @@ def main() -> None:
                 rows.append(run_case(scenario, objects, structured, seed, args))
                 print(json.dumps(rows[-1]), flush=True)
     command = (f"python benchmarks/cnirl_compliance.py --iterations {args.iterations} --demos {args.demos} "
-               f"--episodes {args.episodes} --seeds {' '.join(map(str, args.seeds))}")
+               f"--episodes {args.episodes} --seeds {' '.join(map(str, args.seeds))}"
+               + (f" --cases {' '.join(args.cases)} (other rows kept from an earlier run)" if args.cases else ""))
     write_atomic(results, json.dumps({"command": command, "episodes": args.episodes, "summary": summary(rows),
                                                  "rows": rows}, indent=2) + "\n")
 

@@ -32,7 +32,7 @@ from small_world import ROOT, write_small_party
 PYTHONPATH = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
 
 
-PROGRESS = re.compile(r"\d+/\d+ \[")  # a progress bar's line
+PROGRESS = re.compile(r"\d+/\d+ (\[|\w+ )")  # a progress line: tqdm's bar, or normsim.progress's plain line
 
 
 def run(*argv) -> tuple[int, str, str]:
