@@ -257,3 +257,66 @@ def test_learns_a_prohibition_and_switches_it_by_context() -> None:
         assert (p["wants"] - p["content"])[decisive].min() > 0.5, (guest, p, p_true)
         for c in p:  # taken when wanted (the obligation), refused when not (the prohibition), as the truth does
             assert np.abs(p[c] - p_true[c])[decisive].max() < 0.15, (guest, c, p[c], p_true[c])
+
+
+# --- minibatches (issue 15) ---------------------------------------------------------------------
+
+
+def _gradient(learner: CNIRL, batch: torch.Tensor | None) -> torch.Tensor:
+    for p in parameters(learner):
+        p.grad = None
+    learner.objective(tol=1e-12, batch=batch).backward()
+    return torch.cat([p.grad.reshape(-1) for p in parameters(learner)])
+
+
+def test_minibatch_gradient_is_unbiased(party):
+    """Steps drawn uniformly with replacement: the mean of many batch gradients is the full one,
+    within a few standard errors (the batch objective is linear in the steps' weights)."""
+    learner = CNIRL(party.problem, seed=0, batch_size=64)
+    learner.setup(party.demos)
+    assert learner.uses_minibatches()
+    full = _gradient(learner, None)
+    draws = torch.stack([_gradient(learner, learner.draw_batch()) for _ in range(400)])
+    mean, error = draws.mean(0), draws.std(0) / np.sqrt(len(draws))
+    assert bool(((mean - full).abs() <= 5 * error + 1e-9).all()), float(((mean - full).abs() / (error + 1e-12)).max())
+    assert float(draws.std(0).max()) > 0  # the batches do differ
+
+
+def test_minibatch_runs_are_reproducible_and_resume(party, tmp_path):
+    def run(learner: CNIRL, n: int) -> list[float]:
+        return [learner.train_step()["log_likelihood"] for _ in range(n)]
+
+    first = CNIRL(party.problem, seed=4, batch_size=64)
+    first.setup(party.demos)
+    second = CNIRL(party.problem, seed=4, batch_size=64)
+    second.setup(party.demos)
+    assert run(first, 4) == run(second, 4)
+    state = first.state_dict()
+    after = run(first, 3)
+    resumed = CNIRL(party.problem, seed=0, batch_size=64)
+    resumed.setup(party.demos)
+    resumed.load_state_dict(state)
+    assert run(resumed, 3) == after  # the generator, hence the batches, come back with the state
+
+
+def test_full_batch_where_rows_are_few(small):
+    learner = CNIRL(small.problem, seed=0, batch_size=10**6)
+    learner.setup(small.demos)
+    assert not learner.uses_minibatches()
+    with pytest.raises(ValueError, match="batch_size"):
+        CNIRL(small.problem, batch_size=0)
+
+
+def test_checkpoint_from_before_minibatches_loads(small):
+    """A state saved without batch_size (today's CNIRL) loads: it trained on the full batch."""
+    learner = CNIRL(small.problem, seed=0)
+    learner.setup(small.demos)
+    learner.train_step()
+    state = learner.state_dict()
+    del state["hyperparameters"]["batch_size"]
+    fresh = CNIRL(small.problem, seed=0)
+    fresh.setup(small.demos)
+    fresh.load_state_dict(state)
+    assert fresh.iteration == 1
+    with pytest.raises(ValueError, match="batch_size"):
+        CNIRL(small.problem, seed=0, batch_size=8).load_state_dict(state)

@@ -107,16 +107,21 @@ class CNIRL(Learner):
         anderson: int = 1,
         extrapolate: bool = True,
         structured: bool = False,
+        batch_size: int | None = None,
     ) -> None:
         if dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
         if nonlinearity not in _NONLINEARITIES:
             raise ValueError(f"nonlinearity must be one of {sorted(_NONLINEARITIES)}, got {nonlinearity!r}")
         hidden = tuple(int(h) for h in hidden)
+        if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1):
+            raise ValueError(f"batch_size must be a positive integer or None (full batch), got {batch_size!r}")
+        batch_size = None if batch_size is None else int(batch_size)
         super().__init__(problem, seed=seed, lr_theta=lr_theta, lr_alpha=lr_alpha, l2=l2, hidden=hidden,
                          nonlinearity=nonlinearity, theta_init=theta_init, dtype=dtype, vi_tol=vi_tol,
                          adjoint_tol=adjoint_tol, vi_max_iter=vi_max_iter, anderson=anderson, extrapolate=extrapolate,
-                         structured=structured)
+                         structured=structured, batch_size=batch_size)
+        self.batch_size = batch_size
         self.dtype = _DTYPES[dtype]
         self.l2, self.vi_tol, self.adjoint_tol, self.vi_max_iter = float(l2), float(vi_tol), float(adjoint_tol), int(vi_max_iter)
         self.anderson, self.extrapolate = int(anderson), bool(extrapolate)
@@ -195,6 +200,8 @@ class CNIRL(Learner):
             "inputs_T": ((raw - self._input_mean) / self._input_std).T.contiguous(),  # standardised once, here
             "valid_T": self._valid[u_states].T.contiguous(),  # [A, U]
             "weights_T": torch.as_tensor(counts / len(states), dtype=self.dtype),  # [A, U], sums to 1
+            "step_rows": torch.as_tensor(inverse, dtype=torch.long),  # [T] each step's row, for minibatches
+            "step_actions": torch.as_tensor(actions, dtype=torch.long),  # [T]
         }
 
     def _features(self, states: np.ndarray, contexts: np.ndarray) -> Tensor:
@@ -222,10 +229,12 @@ class CNIRL(Learner):
                                     adjoint_init=adjoint_init, adjoint_tol=self.adjoint_tol if tol is None else tol,
                                     record=record, memory=self.anderson, newton=True)
 
-    def objective(self, tol: float | None = None) -> Tensor:
+    def objective(self, tol: float | None = None, batch: Tensor | None = None) -> Tensor:
         """Mean per-step log-likelihood of the demonstrations (a differentiable scalar).
 
         Advances the training warm starts; ``tol`` overrides ``vi_tol`` (tests use 1e-12).
+        ``batch`` (step indices, see ``draw_batch``): the mean over those steps instead, an
+        unbiased estimate of the full one (its gradient too: both are linear in the steps' weights).
         """
         d = self._require_demos()
         rec = self._record
@@ -237,16 +246,38 @@ class CNIRL(Learner):
                 adjoint_init = 2 * adjoint_init - self._previous_adjoint
         self._previous_V, self._previous_adjoint = rec.V, rec.adjoint
         Q = self._solve(rec, init, adjoint_init, tol)
+        if batch is not None:
+            return self._batch_log_likelihood(Q, d, batch)
         qbar_T = mixed_q_T(Q, d["states"], self._activation_T(d["inputs_T"]), d["index"])  # [A, U]
         log_p = torch.log_softmax(masked_logits(qbar_T, d["valid_T"], self.beta), dim=0)
         return (torch.where(d["valid_T"], log_p, 0.0) * d["weights_T"]).sum()
+
+    def _batch_log_likelihood(self, Q: Tensor, d: dict[str, Tensor], batch: Tensor) -> Tensor:
+        """Mean log-likelihood of the demonstration steps ``batch``: O(B (K + F)), whatever the data's size."""
+        rows = d["step_rows"].index_select(0, batch)
+        inputs_T = d["inputs_T"].index_select(1, rows)  # [F, B]
+        qbar_T = mixed_q_T(Q, d["states"].index_select(0, rows), self._activation_T(inputs_T))  # [A, B]
+        log_p = torch.log_softmax(masked_logits(qbar_T, d["valid_T"].index_select(1, rows), self.beta), dim=0)
+        return log_p.gather(0, d["step_actions"].index_select(0, batch).unsqueeze(0)).mean()
+
+    def uses_minibatches(self) -> bool:
+        """Whether ``train_step`` samples steps: only where a batch is smaller than the merged rows
+        (else the full batch costs no more and is exact)."""
+        d = self._require_demos()
+        return self.batch_size is not None and self.batch_size < d["states"].shape[0]
+
+    def draw_batch(self) -> Tensor:
+        """``batch_size`` demonstration steps, uniformly with replacement, from the learner's generator
+        (saved in checkpoints, so a resumed run draws the same batches)."""
+        n_steps = self._require_demos()["step_rows"].shape[0]
+        return torch.randint(n_steps, (int(self.batch_size or n_steps),), generator=self._generator)
 
     def penalty(self) -> Tensor:
         return self.l2 * sum(w.pow(2).sum() for w in self._weight_matrices())
 
     def train_step(self) -> dict[str, float]:
         self._optimizer.zero_grad(set_to_none=True)
-        log_likelihood = self.objective()
+        log_likelihood = self.objective(batch=self.draw_batch() if self.uses_minibatches() else None)
         loss = self.penalty() - log_likelihood
         loss.backward()
         self._optimizer.step()
@@ -320,7 +351,8 @@ class CNIRL(Learner):
     def load_state_dict(self, state: dict) -> None:
         if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
             raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r}, version={state.get('version')!r})")
-        check_hyperparameters(state["hyperparameters"], self.hyperparameters)
+        # Checkpoints from before minibatches trained on the full batch: batch_size None.
+        check_hyperparameters({"batch_size": None, **state["hyperparameters"]}, self.hyperparameters)
         if tuple(state["theta"].shape) != tuple(self.theta.shape):
             raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit this problem's {tuple(self.theta.shape)}")
         check_optimizer_state(self._optimizer, state["optimizer"])  # before anything is changed

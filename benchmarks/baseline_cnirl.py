@@ -1,0 +1,343 @@
+# Today's CNIRL (normsim/learners/cnirl.py at e491a13), kept verbatim as the baseline of benchmarks/cnirl_scale.py.
+"""CNIRL: context-sensitive norm inverse reinforcement learning (the paper's method, IV).
+
+Model
+-----
+* K + 1 linear rewards on the domain state: ``R_k(s) = theta_k . phi(s)``, ``theta [K+1, D]``,
+  ``phi = problem.mdp.features``; k = 0 is the domain task, 1..K one per norm instance.
+* An activation network ``phi_a(s, c) = softmax(MLP(x))`` over the K + 1 functions, with
+  ``x = problem.activation_features(s, c)`` standardised by the demonstrations' mean and
+  std; hidden layers 16-20-10 with tanh (smooth, so the finite-difference check is exact
+  and nothing dies; the inputs are standardised, so tanh does not saturate at the start).
+* Policy ``p(a | s, c) ∝ exp(beta * Qbar(s, a | c))``, ``Qbar = sum_k phi_a(s, c)_k Q*_k(s, a)``
+  where ``Q*_k`` is the log-mean-exp soft value iteration of ``R_k`` (``normsim.planning``):
+  one batched solve over ``[K+1, S, A]`` per iteration, warm-started from the last one,
+  never a solve over states x contexts -- the linear-in-norms cost of the paper.
+* ``structured`` (default False): with True, each reward function may use only the shared
+  features and its own entity's, and starts with the sign of its norm's modality, read from
+  the norm file (``reward_structure``) -- information the baselines do not get. Off by
+  default: over 3 seeds (benchmarks/results/cnirl_compliance.json) it left avoid failure at
+  0.039 against the expert's 0.002 at 5 guests (0.006 without it), help unchanged.
+* Maximum likelihood: mean per-step log-likelihood over every demonstration step, plus
+  ``l2 * sum ||W||^2`` over the network's weight matrices (not biases, not theta); Adam
+  with separate learning rates for theta and the network. Gradients are autograd's, with
+  the value iteration's adjoint (eq. 5) solved implicitly by ``planning``; eq. 4 and 6
+  are exactly what autograd computes from this likelihood (checked by finite differences).
+
+Cost (no Python loop over states, actions, reward functions or steps in ``train_step``)
+------------------------------------------------------------------------------------------
+* ``setup`` pre-indexes the demonstrations as tensors and merges the steps that share a
+  (state, context) pair, keeping the count of each action taken there: the likelihood is
+  the same sum, over fewer rows (20x fewer at one guest on the party grid).
+* Per-step tensors are laid out steps-last (``[K+1, A, U]``), so that every reduction over
+  the K + 1 functions or the A actions runs along an outer axis (fast on CPU).
+* Both fixed points (values forward, adjoint backward) start from a linear extrapolation
+  of the last two solutions, since Adam moves the parameters smoothly; the forward then
+  takes Newton steps and the adjoint a direct solve (``planning``'s ``newton``: band LUs,
+  the state space being a small grid), since the sweeps alone contract only by ~gamma
+  (at 10 guests ~3x faster than ~200 accelerated sweeps per iteration).
+* ``vi_tol`` and ``adjoint_tol`` (both 1e-6) are the two solves' relative tolerances
+  (``planning``'s test). Looser ones save iterations (1e-5 / 1e-4: ~15% of the time at
+  five guests) at a small cost in agreement between runs (~3 digits of the likelihood).
+"""
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from normsim.demos import Demonstrations
+from normsim.learners.base import Learner, demonstration_arrays
+from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
+from normsim.ontology.norms import modality_sign
+from normsim.planning import DeterministicTransitions, SolveRecord, masked_logits, mixed_q_T, soft_value_iteration, step_index
+from normsim.worlds.tabular import LearningProblem
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+_NONLINEARITIES = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
+STATE_FORMAT = "normsim.cnirl"
+STATE_VERSION = 1
+
+
+def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
+    """Which features each reward function may use, and where its weights start.
+
+    Without structure the K + 1 functions are interchangeable (any one can learn any
+    norm; the activation network then picks it), so a map labelled ``serve_guest[0]``
+    may show another guest. The world knows better: the domain task uses the shared
+    features, a norm instance the shared ones and its own entity's; and the modality
+    gives the sign its entity weights start from (+ obligation, - prohibition), read from
+    the norm file (``RewardSpec.modality``): information the baselines are not given.
+    Returns ``mask [K+1, D]`` (1 allowed, 0 fixed at zero) and ``prior [K+1, D]``.
+    """
+    n_features = problem.mdp.n_features
+    mask = np.ones((problem.n_rewards, n_features))
+    prior = np.zeros_like(mask)
+    if len(problem.feature_entities) != n_features:  # a problem without entity structure
+        return mask, prior
+    entity = np.array([-1 if e is None else e for e in problem.feature_entities])
+    for k, spec in enumerate(problem.rewards):
+        own = entity == (-1 if spec.entity is None else spec.entity)
+        mask[k] = (entity == -1) | own
+        if spec.entity is not None:
+            prior[k, own] = 0.5 * (modality_sign(spec.modality) if spec.modality else 0)
+    return mask, prior
+
+
+class CNIRL(Learner):
+    name: ClassVar[str] = "cnirl"
+    description: ClassVar[str] = "Context-sensitive norm IRL: K+1 linear rewards, an MLP activation over them, one batched soft VI per step"
+
+    def __init__(
+        self,
+        problem: LearningProblem,
+        *,
+        seed: int = 0,
+        lr_theta: float = 0.15,
+        lr_alpha: float = 0.01,
+        l2: float = 1e-5,
+        hidden: tuple[int, ...] = (16, 20, 10),
+        nonlinearity: str = "tanh",
+        theta_init: float = 0.1,
+        dtype: str = "float64",
+        vi_tol: float = 1e-6,
+        adjoint_tol: float = 1e-6,
+        vi_max_iter: int = 1000,
+        anderson: int = 1,
+        extrapolate: bool = True,
+        structured: bool = False,
+    ) -> None:
+        if dtype not in _DTYPES:
+            raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
+        if nonlinearity not in _NONLINEARITIES:
+            raise ValueError(f"nonlinearity must be one of {sorted(_NONLINEARITIES)}, got {nonlinearity!r}")
+        hidden = tuple(int(h) for h in hidden)
+        super().__init__(problem, seed=seed, lr_theta=lr_theta, lr_alpha=lr_alpha, l2=l2, hidden=hidden,
+                         nonlinearity=nonlinearity, theta_init=theta_init, dtype=dtype, vi_tol=vi_tol,
+                         adjoint_tol=adjoint_tol, vi_max_iter=vi_max_iter, anderson=anderson, extrapolate=extrapolate,
+                         structured=structured)
+        self.dtype = _DTYPES[dtype]
+        self.l2, self.vi_tol, self.adjoint_tol, self.vi_max_iter = float(l2), float(vi_tol), float(adjoint_tol), int(vi_max_iter)
+        self.anderson, self.extrapolate = int(anderson), bool(extrapolate)
+        mdp = problem.mdp
+        self.beta, self.gamma = float(problem.beta), float(mdp.gamma)
+        self.n_rewards = problem.n_rewards
+        self._phi = torch.as_tensor(mdp.features, dtype=self.dtype)  # [S, D]
+        self._valid = torch.as_tensor(mdp.valid, dtype=torch.bool)  # [S, A]
+        self._transitions = DeterministicTransitions(mdp.next_state)
+
+        self._generator = torch.Generator().manual_seed(self.seed)
+        mask, prior = reward_structure(problem) if structured else (np.ones((self.n_rewards, mdp.n_features)), 0.0)
+        self._theta_mask = torch.as_tensor(mask, dtype=self.dtype)
+        noise = theta_init * torch.randn(self.n_rewards, mdp.n_features, generator=self._generator, dtype=self.dtype)
+        self.theta = torch.nn.Parameter((noise + torch.as_tensor(prior, dtype=self.dtype)) * self._theta_mask)
+        self.alpha = self._build_network(problem.activation_size, hidden, _NONLINEARITIES[nonlinearity])
+        self._optimizer = torch.optim.Adam([
+            {"params": [self.theta], "lr": float(lr_theta)},
+            {"params": list(self.alpha.parameters()), "lr": float(lr_alpha)},
+        ])
+        self._input_mean = torch.zeros(problem.activation_size, dtype=self.dtype)
+        self._input_std = torch.ones(problem.activation_size, dtype=self.dtype)
+        self._normaliser_fitted = False
+        # Warm starts: the last two forward solutions (for linear extrapolation) and the last adjoint.
+        self._record = SolveRecord()
+        self._previous_V: Tensor | None = None
+        self._previous_adjoint: Tensor | None = None
+        self._eval_cache: tuple[int, Tensor] | None = None  # (iteration, Q) for action_probabilities
+        self._demos: dict[str, Tensor] | None = None
+
+    # --- construction ---------------------------------------------------------------------
+
+    def _build_network(self, n_in: int, hidden: tuple[int, ...], act: type[torch.nn.Module]) -> torch.nn.Sequential:
+        """The activation MLP, initialised from this learner's generator (PyTorch's default ranges)."""
+        sizes = (n_in, *hidden, self.n_rewards)
+        layers: list[torch.nn.Module] = []
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            lin = torch.nn.Linear(a, b, dtype=self.dtype)
+            bound = 1.0 / np.sqrt(a) if a else 0.0
+            with torch.no_grad():
+                lin.weight.uniform_(-bound, bound, generator=self._generator)
+                lin.bias.uniform_(-bound, bound, generator=self._generator)
+            layers.append(lin)
+            if i < len(sizes) - 2:
+                layers.append(act())
+        return torch.nn.Sequential(*layers)
+
+    def _weight_matrices(self) -> list[Tensor]:
+        return [m.weight for m in self.alpha if isinstance(m, torch.nn.Linear)]
+
+    # --- data -----------------------------------------------------------------------------
+
+    def setup(self, demos: Demonstrations) -> None:
+        mdp = self.problem.mdp
+        states, actions = demonstration_arrays(self.problem, demos)
+        contexts = np.asarray(demos.contexts, dtype=np.float32).reshape(len(states), -1)
+        x = self._features(states, contexts)
+        if not self._normaliser_fitted:  # a loaded state_dict keeps its own normaliser
+            self._input_mean = x.mean(0)
+            std = x.std(0, unbiased=False)
+            self._input_std = torch.where(std > 1e-6, std, torch.ones_like(std))  # a constant input stays as it is
+            self._normaliser_fitted = True
+        # Steps that share (state, context) share their likelihood terms: keep each pair once,
+        # with the count of every action taken there (exact; fewer rows at small N).
+        key = np.concatenate([states[:, None].astype(np.float64), contexts.astype(np.float64)], axis=1)
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        A, U = mdp.n_actions, len(first)
+        counts = np.bincount(actions * U + inverse, minlength=A * U).reshape(A, U)
+        u_states = torch.as_tensor(states[first])
+        raw = x[torch.as_tensor(first)]
+        self._demos = {
+            "states": u_states,  # [U]
+            "index": step_index(u_states, mdp.n_states, mdp.n_actions, self.n_rewards),  # for mixed_q_T
+            "raw_inputs_T": raw.T.contiguous(),  # [F, U]
+            "inputs_T": ((raw - self._input_mean) / self._input_std).T.contiguous(),  # standardised once, here
+            "valid_T": self._valid[u_states].T.contiguous(),  # [A, U]
+            "weights_T": torch.as_tensor(counts / len(states), dtype=self.dtype),  # [A, U], sums to 1
+        }
+
+    def _features(self, states: np.ndarray, contexts: np.ndarray) -> Tensor:
+        contexts = np.asarray(contexts, dtype=np.float32).reshape(len(states), -1)
+        if contexts.shape[1] != self.problem.context_size:
+            raise ValueError(f"contexts have {contexts.shape[1]} columns, the problem expects {self.problem.context_size}")
+        return torch.as_tensor(np.asarray(self.problem.activation_features(states, contexts)), dtype=self.dtype)
+
+    # --- the model --------------------------------------------------------------------------
+
+    def reward_tensor(self) -> Tensor:
+        """``[K+1, S]`` = theta . phi (differentiable), theta restricted to each function's features."""
+        return (self.theta * self._theta_mask) @ self._phi.T
+
+    def _activation_T(self, inputs_T: Tensor) -> Tensor:
+        """``[K+1, B]`` activation weights from standardised ``[F, B]`` inputs (steps last, see mixed_q_T)."""
+        h = inputs_T
+        for layer in self.alpha:
+            h = torch.addmm(layer.bias.unsqueeze(1), layer.weight, h) if isinstance(layer, torch.nn.Linear) else layer(h)
+        return torch.softmax(h, dim=0)
+
+    def _solve(self, record: SolveRecord, init: Tensor | None, adjoint_init: Tensor | None, tol: float | None = None) -> Tensor:
+        return soft_value_iteration(self.reward_tensor(), self._transitions, self._valid, self.gamma, self.beta,
+                                    tol=self.vi_tol if tol is None else tol, max_iter=self.vi_max_iter, init=init,
+                                    adjoint_init=adjoint_init, adjoint_tol=self.adjoint_tol if tol is None else tol,
+                                    record=record, memory=self.anderson, newton=True)
+
+    def objective(self, tol: float | None = None) -> Tensor:
+        """Mean per-step log-likelihood of the demonstrations (a differentiable scalar).
+
+        Advances the training warm starts; ``tol`` overrides ``vi_tol`` (tests use 1e-12).
+        """
+        d = self._require_demos()
+        rec = self._record
+        init, adjoint_init = rec.V, rec.adjoint
+        if self.extrapolate:  # parameters move smoothly under Adam: extrapolate both solutions linearly
+            if init is not None and self._previous_V is not None:
+                init = 2 * init - self._previous_V
+            if adjoint_init is not None and self._previous_adjoint is not None:
+                adjoint_init = 2 * adjoint_init - self._previous_adjoint
+        self._previous_V, self._previous_adjoint = rec.V, rec.adjoint
+        Q = self._solve(rec, init, adjoint_init, tol)
+        qbar_T = mixed_q_T(Q, d["states"], self._activation_T(d["inputs_T"]), d["index"])  # [A, U]
+        log_p = torch.log_softmax(masked_logits(qbar_T, d["valid_T"], self.beta), dim=0)
+        return (torch.where(d["valid_T"], log_p, 0.0) * d["weights_T"]).sum()
+
+    def penalty(self) -> Tensor:
+        return self.l2 * sum(w.pow(2).sum() for w in self._weight_matrices())
+
+    def train_step(self) -> dict[str, float]:
+        self._optimizer.zero_grad(set_to_none=True)
+        log_likelihood = self.objective()
+        loss = self.penalty() - log_likelihood
+        loss.backward()
+        self._optimizer.step()
+        self.iteration += 1
+        rec = self._record
+        return {
+            "log_likelihood": log_likelihood.item(),
+            "loss": loss.item(),
+            "vi_sweeps": float(rec.sweeps),
+            "adjoint_sweeps": float(rec.adjoint_sweeps),
+            "vi_converged": float(rec.converged and rec.adjoint_converged),
+        }
+
+    def _require_demos(self) -> dict[str, Tensor]:
+        if self._demos is None:
+            raise RuntimeError("call setup(demos) before training")
+        return self._demos
+
+    # --- reading the model ---------------------------------------------------------------------
+
+    def _current_q(self) -> Tensor:
+        """Q at the current parameters, for evaluation only: never touches the training warm starts."""
+        if self._eval_cache is None or self._eval_cache[0] != self.iteration:
+            with torch.no_grad():
+                Q = self._solve(SolveRecord(), self._record.V, None)
+            self._eval_cache = (self.iteration, Q)
+        return self._eval_cache[1]
+
+    def _standardised_T(self, states: np.ndarray, contexts: np.ndarray) -> Tensor:
+        return ((self._features(states, contexts) - self._input_mean) / self._input_std).T.contiguous()
+
+    def action_probabilities(self, states: np.ndarray, contexts: np.ndarray) -> np.ndarray:
+        states = np.asarray(states, dtype=np.int64).reshape(-1)
+        with torch.no_grad():
+            s = torch.as_tensor(states)
+            qbar_T = mixed_q_T(self._current_q(), s, self._activation_T(self._standardised_T(states, contexts)))
+            p = torch.softmax(masked_logits(qbar_T, self._valid[s].T, self.beta), dim=0).T.double().numpy()
+        return p / p.sum(1, keepdims=True)
+
+    def activations(self, states: np.ndarray, contexts: np.ndarray) -> np.ndarray:
+        states = np.asarray(states, dtype=np.int64).reshape(-1)
+        with torch.no_grad():
+            return self._activation_T(self._standardised_T(states, contexts)).T.double().numpy()
+
+    def rewards(self) -> np.ndarray:
+        with torch.no_grad():
+            return self.reward_tensor().double().numpy()
+
+    # --- checkpoints -----------------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        clone = maybe_clone
+        return {
+            "format": STATE_FORMAT,
+            "version": STATE_VERSION,
+            "learner": self.name,
+            "hyperparameters": dict(self.hyperparameters),
+            "seed": self.seed,
+            "iteration": self.iteration,
+            "theta": clone(self.theta),
+            "alpha": {k: clone(v) for k, v in self.alpha.state_dict().items()},
+            "optimizer": clone_tree(self._optimizer.state_dict()),
+            "generator": self._generator.get_state(),
+            "input_mean": clone(self._input_mean),
+            "input_std": clone(self._input_std),
+            "normaliser_fitted": self._normaliser_fitted,
+            "warm_start": {"V": clone(self._record.V), "previous_V": clone(self._previous_V),
+                           "adjoint": clone(self._record.adjoint), "previous_adjoint": clone(self._previous_adjoint)},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
+            raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r}, version={state.get('version')!r})")
+        check_hyperparameters(state["hyperparameters"], self.hyperparameters)
+        if tuple(state["theta"].shape) != tuple(self.theta.shape):
+            raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit this problem's {tuple(self.theta.shape)}")
+        check_optimizer_state(self._optimizer, state["optimizer"])  # before anything is changed
+        with torch.no_grad():
+            self.theta.copy_(state["theta"])
+        self.alpha.load_state_dict(state["alpha"])
+        self._optimizer.load_state_dict(state["optimizer"])
+        self._generator.set_state(state["generator"])
+        self.seed, self.iteration = int(state["seed"]), int(state["iteration"])
+        self._input_mean, self._input_std = state["input_mean"].clone(), state["input_std"].clone()
+        self._normaliser_fitted = bool(state["normaliser_fitted"])
+        warm = state["warm_start"]
+        self._record = SolveRecord(V=maybe_clone(warm["V"]), adjoint=maybe_clone(warm["adjoint"]))
+        self._previous_V = maybe_clone(warm["previous_V"])
+        self._previous_adjoint = maybe_clone(warm["previous_adjoint"])
+        self._eval_cache = None
+        if self._demos is not None:  # re-standardise the demos with the loaded normaliser
+            self._demos["inputs_T"] = (self._demos["raw_inputs_T"] - self._input_mean[:, None]) / self._input_std[:, None]
+

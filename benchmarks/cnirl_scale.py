@@ -1,0 +1,209 @@
+"""CNIRL seconds per iteration on the shipped worlds, today's full batch beside minibatches.
+
+    python benchmarks/cnirl_scale.py [--scenarios cocktail_party marathon] [--objects 1 2 5 10 20 50]
+        [--demos 200] [--iterations 15] [--warmup 5] [--batch-size 4096] [--demos-dir DIR]
+
+Per scenario and number of objects: ``make_world``, 200 expert demonstrations
+(``rollout(record=True)``, seed 0; ``--demos-dir`` caches them as .npz), and two learners
+side by side in this one process, stepped in turn so that a shared machine slows both alike:
+
+* ``baseline``: today's CNIRL (``benchmarks/baseline_cnirl.py``, a verbatim copy of
+  normsim/learners/cnirl.py before minibatches): the full batch every iteration;
+* ``minibatch``: ``normsim.learners.cnirl.CNIRL(batch_size=B)``: B demonstration steps drawn
+  per iteration (the full batch where the merged rows are fewer than B).
+
+Reported per learner: the median seconds of ``train_step`` after ``--warmup`` steps, the
+demonstration rows (merged (state, context) pairs; per iteration B for minibatches), and the
+split of the median step into planning (the soft VI forward and its adjoint), the activation
+network's forward, and the rest (likelihood, the network's backward, Adam). One torch
+thread. Writes benchmarks/results/cnirl_scale.json and cnirl_scale.png (log-log).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import platform
+import statistics
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+import normsim.planning as planning
+from normsim.demos import Demonstrations, load_demonstrations, save_demonstrations
+from normsim.evaluation.rollout import rollout
+from normsim.files import write_atomic
+from normsim.learners.cnirl import CNIRL
+from normsim.worlds import make_world
+
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def baseline_class() -> type:
+    """Today's CNIRL, loaded from its copy beside this script."""
+    spec = importlib.util.spec_from_file_location("baseline_cnirl", Path(__file__).with_name("baseline_cnirl.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module.CNIRL
+
+
+def demonstrations(scenario: str, objects: int, n_demos: int, cache: Path | None) -> Demonstrations:
+    path = None if cache is None else cache / f"{scenario}_{objects}_{n_demos}.npz"
+    if path is not None and path.exists():
+        return load_demonstrations(path)
+    demos = rollout(make_world(scenario, objects=objects), episodes=n_demos, seed=0, record=True).demos
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_demonstrations(demos, path)
+    return demos
+
+
+class Split:
+    """Seconds spent in the planning functions and the activation network while it is the active clock."""
+
+    def __init__(self) -> None:
+        self.active: dict[str, float] | None = None
+        for name in ("_soft_forward", "_soft_adjoint"):
+            setattr(planning, name, self._timed(getattr(planning, name), "planning"))
+
+    def _timed(self, f: Callable, key: str) -> Callable:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            start = time.perf_counter()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                if self.active is not None:
+                    self.active[key] = self.active.get(key, 0.0) + time.perf_counter() - start
+        return timed
+
+    def watch(self, learner: Any) -> None:
+        learner._activation_T = self._timed(learner._activation_T, "activation")
+
+
+def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split, Baseline: type) -> list[dict]:
+    world = make_world(scenario, objects=objects)
+    demos = demonstrations(scenario, objects, args.demos, args.demos_dir)
+    learners = {"baseline": Baseline(world.problem(), seed=0),
+                "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size)}
+    for learner in learners.values():
+        learner.setup(demos)
+        split.watch(learner)
+        for _ in range(args.warmup):
+            learner.train_step()
+    steps: dict[str, list[dict[str, float]]] = {name: [] for name in learners}
+    for _ in range(args.iterations):
+        for name, learner in learners.items():  # in turn: both see the same load
+            split.active = {}
+            start = time.perf_counter()
+            learner.train_step()
+            steps[name].append({"total": time.perf_counter() - start, **split.active})
+            split.active = None
+    rows = []
+    for name, learner in learners.items():
+        timed = steps[name]
+        totals = [t["total"] for t in timed]
+        parts = {key: statistics.median(t.get(key, 0.0) for t in timed) for key in ("planning", "activation")}
+        merged = int(learner._demos["states"].shape[0])
+        batch = getattr(learner, "uses_minibatches", lambda: False)()
+        rows.append({
+            "scenario": scenario, "objects": objects, "learner": name, "reward_functions": learner.n_rewards,
+            "demonstration_steps": int(demos.n_steps), "demonstration_rows": merged,
+            "rows_per_iteration": args.batch_size if batch else merged,
+            "seconds_per_iteration": statistics.median(totals), "mean_seconds": sum(totals) / len(totals),
+            "planning_seconds": parts["planning"], "activation_seconds": parts["activation"],
+            "rest_seconds": max(statistics.median(totals) - parts["planning"] - parts["activation"], 0.0),
+        })
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def ratios(rows: list[dict]) -> dict:
+    """t(N) / t(5) per scenario and learner, and baseline / minibatch per size (the speed-up)."""
+    out: dict[str, Any] = {}
+    table = {(r["scenario"], r["learner"], r["objects"]): r["seconds_per_iteration"] for r in rows}
+    for scenario in sorted({r["scenario"] for r in rows}):
+        for learner in ("baseline", "minibatch"):
+            base = table.get((scenario, learner, 5))
+            if base:
+                out[f"{scenario}/{learner}/t(N)/t(5)"] = {str(n): table[(s, l, n)] / base for (s, l, n) in table
+                                                          if s == scenario and l == learner}
+        out[f"{scenario}/speedup(baseline/minibatch)"] = {
+            str(n): table[(s, "baseline", n)] / table[(s, "minibatch", n)]
+            for (s, l, n) in table if s == scenario and l == "minibatch" and (s, "baseline", n) in table}
+    return out
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenarios = sorted({r["scenario"] for r in rows})
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4.2), squeeze=False)
+    for ax, scenario in zip(axes[0], scenarios):
+        for learner, style in (("baseline", "o--"), ("minibatch", "s-")):
+            pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
+                         if r["scenario"] == scenario and r["learner"] == learner)
+            if pts:
+                ax.loglog(*zip(*pts), style, label=f"{learner} (today's)" if learner == "baseline" else learner)
+        pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
+                     if r["scenario"] == scenario and r["learner"] == "minibatch")
+        if pts:
+            n0, t0 = next(((n, t) for n, t in pts if n == 5), pts[0])
+            xs = [p[0] for p in pts]
+            ax.loglog(xs, [t0 * n / n0 for n in xs], ":", color="grey", label="linear in N (through N=5)")
+            ax.loglog(xs, [t0 * (n / n0) ** 2 for n in xs], ":", color="black", label="quadratic in N")
+        ax.set_title(f"{scenario}: 200 demonstrations")
+        ax.set_xlabel("objects N (2N + 1 reward functions on the party)")
+        ax.set_ylabel("seconds per train_step (median)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", nargs="+", default=["cocktail_party", "marathon"])
+    parser.add_argument("--objects", type=int, nargs="+", default=[1, 2, 5, 10, 20, 50])
+    parser.add_argument("--demos", type=int, default=200)
+    parser.add_argument("--iterations", type=int, default=15)
+    parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument("--batch-size", type=int, default=4096)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--demos-dir", type=Path, default=None)
+    parser.add_argument("--out", type=Path, default=RESULTS / "cnirl_scale.json")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    split, Baseline = Split(), baseline_class()
+    rows = []
+    for scenario in args.scenarios:
+        for objects in args.objects:
+            try:
+                rows += measure(scenario, objects, args, split, Baseline)
+            except Exception as error:  # a size the world refuses (e.g. more locations than cells) is reported, not fatal
+                rows.append({"scenario": scenario, "objects": objects, "error": f"{type(error).__name__}: {error}"})
+                print(json.dumps(rows[-1]), flush=True)
+    measured = [r for r in rows if "error" not in r]
+    result = {
+        "command": "python " + " ".join([Path(sys.argv[0]).as_posix().split("/work/wt15/")[-1], *sys.argv[1:]]),
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "machine": {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
+                    "threads": args.threads},
+        "demonstrations": args.demos, "iterations": args.iterations, "warmup": args.warmup, "batch_size": args.batch_size,
+        "ratios": ratios(measured), "rows": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    plot(measured, args.out.with_suffix(".png"))
+    print(json.dumps(result["ratios"], indent=2))
+
+
+if __name__ == "__main__":
+    main()
