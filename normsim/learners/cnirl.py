@@ -35,6 +35,12 @@ Cost (no Python loop over states, actions, reward functions or steps in ``train_
   takes Newton steps and the adjoint a direct solve (``planning``'s ``newton``: band LUs,
   the state space being a small grid), since the sweeps alone contract only by ~gamma
   (at 10 guests ~3x faster than ~200 accelerated sweeps per iteration).
+* ``batch_size`` (default None: the full batch): draw that many demonstration steps per
+  iteration, uniformly with replacement from the learner's generator, where the merged rows
+  outnumber it. The batch likelihood costs O(B (K + F)) instead of O(U (K + F)) with U the
+  rows, which grow with N as episodes get longer (party: 1,880 rows at 5 guests, 30,038 at
+  50; at 50 guests 3.4x faster per iteration, benchmarks/results/cnirl_scale.json). Its
+  gradient is unbiased (the objective is linear in the steps' weights); planning is unchanged.
 * ``vi_tol`` and ``adjoint_tol`` (both 1e-6) are the two solves' relative tolerances
   (``planning``'s test). Looser ones save iterations (1e-5 / 1e-4: ~15% of the time at
   five guests) at a small cost in agreement between runs (~3 digits of the likelihood).
