@@ -162,8 +162,9 @@ class NormEnv(ParallelEnv):
         robot[2:] = self.context()
         obs: dict[str, Any] = {ROBOT: {"observation": robot, "action_mask": self._masks[self.state_index].copy()}}
         for layout in self._agent_kinds:
-            fields, names = self.status[layout.name], layout.status_names
-            rows = np.column_stack([fields[f] for f in names]).astype(np.float32) if names else np.zeros((layout.count, 0), np.float32)
+            fields, rows = self.status[layout.name], np.empty((layout.count, len(layout.status_names)), np.float32)
+            for column, name in enumerate(layout.status_names):
+                rows[:, column] = fields[name]
             obs.update(zip(layout.agents, rows))
         return obs
 
@@ -220,14 +221,15 @@ class NormEnv(ParallelEnv):
         n, fields = layout.count, self.status[layout.name]
         for when, probability, sets in self._rules[layout.name]:
             scope = self.scope(layout.name)
-            mask = when(scope, rows=n)
+            mask = None if when is None else when(scope, rows=n)  # None: everywhere
             if probability is not None:  # drawn for every entity, so that the stream does not depend on `when`
                 p = probability(scope, rows=n) if callable(probability) else probability
-                mask = mask & (self.np_random.random(n) < p)
-            if not mask.any():
+                drawn = self.np_random.random(n) < p
+                mask = drawn if mask is None else mask & drawn
+            if mask is not None and not mask.any():
                 continue
             new = [(name, expr(scope, rows=n)) for name, expr in sets]
-            everywhere = mask.all()
+            everywhere = mask is None or mask.all()
             for name, value in new:
                 old = fields[name]
                 fields[name] = (value if everywhere else np.where(mask, value, old)).astype(old.dtype, copy=False)
@@ -404,7 +406,8 @@ def _compiled_rules(layout: KindLayout, expressions: dict[tuple, Any]) -> list[t
         at = ("entities", layout.name, "rules", index)
         probability = None if rule.probability == 1.0 else (
             expressions[at + ("probability",)] if isinstance(rule.probability, str) else float(rule.probability))
-        rules.append((expressions[at + ("when",)], probability, [(name, expressions[at + ("set", name)]) for name in rule.set]))
+        when = None if rule.when.strip() == "true" else expressions[at + ("when",)]  # None: every entity
+        rules.append((when, probability, [(name, expressions[at + ("set", name)]) for name in rule.set]))
     return rules
 
 
