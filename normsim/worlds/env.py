@@ -64,6 +64,8 @@ class NormEnv(ParallelEnv):
         self._rules = {k.name: _compiled_rules(k, self._expressions) for k in self.kinds.values()}
         self._agent_kinds = [k for k in self.kinds.values() if k.spec.agent]
         self._action_names = {k.name: np.asarray(k.spec.actions) for k in self._agent_kinds}
+        self._action_counts = {k.name: len(k.spec.actions) for k in self._agent_kinds}
+        self._horizon, self._domain_reward = world.scenario.horizon, world.domain_reward_list
         self._with_distance = {k.name for k in self.kinds.values() if _reads_distance(k.name, world)}
         self.np_random = np.random.default_rng()
         self._policy_random: dict[str, np.random.Generator] = {}
@@ -115,7 +117,7 @@ class NormEnv(ParallelEnv):
         if not masked:
             self.state_index = self._next[self.state_index][action]
         self.trajectory.append(self.state_index)
-        reward = self.world.domain_reward_list[self.state_index]
+        reward = self._domain_reward[self.state_index]
         self.actions_taken = self._human_actions(actions)
         self._changed()
         for name, behaviour in self.behaviours.items():
@@ -126,7 +128,7 @@ class NormEnv(ParallelEnv):
         self.t += 1
         self._changed()
         done = self._terminal[self.state_index]
-        truncated = self.t >= self.world.scenario.horizon and not done
+        truncated = self.t >= self._horizon and not done
         agents = self.agents
         observations = self._observations()
         rewards = {agent: 0.0 for agent in agents}
@@ -145,14 +147,14 @@ class NormEnv(ParallelEnv):
     def _human_actions(self, actions: dict[str, Any]) -> dict[str, np.ndarray]:
         """Per agent kind, each entity's action index this step (an agent that gave none takes its first action)."""
         taken = {}
+        get = actions.get
         for layout in self._agent_kinds:
-            names = layout.agents
-            codes = np.array([actions.get(agent, 0) for agent in names], dtype=np.int64)
-            bad = np.flatnonzero((codes < 0) | (codes >= len(layout.spec.actions)))
-            if len(bad):
-                raise ValueError(f"{names[bad[0]]} action {codes[bad[0]]} is outside its action space "
-                                 f"(0..{len(layout.spec.actions) - 1})")
-            taken[layout.name] = codes
+            names, n_actions = layout.agents, self._action_counts[layout.name]
+            codes = [int(get(agent, 0)) for agent in names]
+            if codes and (min(codes) < 0 or max(codes) >= n_actions):
+                agent, code = next((a, c) for a, c in zip(names, codes) if not 0 <= c < n_actions)
+                raise ValueError(f"{agent} action {code} is outside its action space (0..{n_actions - 1})")
+            taken[layout.name] = np.array(codes, dtype=np.int64)
         return taken
 
     def _observations(self) -> dict[str, Any]:
