@@ -15,16 +15,12 @@ __version__ = "0.1.0"
 
 
 def load_norms(path: str, **kwargs: Any) -> _ontology.NormSet:
-    """A norm file as a validated, immutable NormSet (names checked against the known worlds)."""
-    import normsim.worlds  # noqa: F401  (each world registers its vocabulary)
-
+    """A norm file as a validated, immutable NormSet (its names checked when a scenario's ``vocabulary`` is given)."""
     return _ontology.load_norms(path, **kwargs)
 
 
 def load_scenario(name_or_path: str, overrides: Mapping[str, Any] | None = None) -> _ontology.Scenario:
-    """A scenario by name (``cocktail_party``) or path, with ``{"objects": 5}``-style overrides."""
-    import normsim.worlds  # noqa: F401
-
+    """A scenario by name (``cocktail_party``) or path, with ``{"objects": 5}``-style overrides; its norms checked against it."""
     return _ontology.load_scenario(name_or_path, overrides)
 
 

@@ -100,8 +100,6 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
 
 def _hyperparameters(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
-    import yaml
-
     pairs = []
     for item in items or []:
         key, sep, value = item.partition("=")

@@ -18,12 +18,13 @@ Modality = Literal["obligation", "prohibition", "permission"]
 MODALITIES: tuple[str, ...] = get_args(Modality)
 _SHORT_MODALITY = {"O": "obligation", "F": "prohibition", "P": "permission"}
 _SIGN = {"obligation": 1, "prohibition": -1, "permission": 0}
+_SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
 def modality_sign(modality: str) -> int:
     """The sign a modality gives its sanction: +1 obligation, -1 prohibition, 0 permission (long or short name)."""
     return _SIGN[_SHORT_MODALITY.get(modality, modality)]
-_SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
+
 
 # Expression fields of a norm: (static, result types). Static ones are evaluated once per robot cell.
 NORM_EXPRESSIONS: dict[str, tuple[bool, tuple[type, ...]]] = {

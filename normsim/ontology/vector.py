@@ -318,7 +318,7 @@ class _Parser:
     def member(self) -> _Node:
         node = self.primary()
         while True:
-            if (dot := self.take(".")) is not None:
+            if self.take(".") is not None:
                 name = self.token
                 if name.kind != "ident":
                     raise ExprError(f"expected a field name after '.', got {self.describe()}", name.offset)
@@ -327,7 +327,7 @@ class _Parser:
                     node = _Node("call", name.offset, name.text, self.arguments(), target=node)
                 else:
                     node = _Node("member", name.offset, name.text, target=node)
-            elif (bracket := self.take("[")) is not None:
+            elif self.take("[") is not None:
                 key = self.token
                 if key.kind != "string" or self.tokens[self.at + 1].text != "]":
                     raise ExprError("only a string literal key is supported in a['field'] (no list indexing)", key.offset)
