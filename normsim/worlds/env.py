@@ -18,7 +18,9 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from normsim.ontology import CompiledExpression
 from normsim.ontology.entities import Bernoulli, Uniform, UniformInt
+from normsim.ontology.vector import ExprError
 from normsim.worlds.behaviours import load_behaviour
 from normsim.worlds.world import KindLayout, World
 
@@ -66,6 +68,8 @@ class NormEnv(ParallelEnv):
         self._action_names = {k.name: np.asarray(k.spec.actions) for k in self._agent_kinds}
         self._action_counts = {k.name: len(k.spec.actions) for k in self._agent_kinds}
         self._horizon, self._domain_reward = world.scenario.horizon, world.domain_reward_list
+        self._objects = world.scenario.objects
+        self._kind_forms = [(k.name, k.spec.single) for k in self.kinds.values()]  # how each kind shows in scopes
         self._with_distance = {k.name for k in self.kinds.values() if _reads_distance(k.name, world)}
         self.np_random = np.random.default_rng()
         self._policy_random: dict[str, np.random.Generator] = {}
@@ -223,14 +227,14 @@ class NormEnv(ParallelEnv):
         n, fields = layout.count, self.status[layout.name]
         for when, probability, sets in self._rules[layout.name]:
             scope = self.scope(layout.name)
-            mask = None if when is None else when(scope, rows=n)  # None: everywhere
+            mask = None if when is None else _run(when, scope, n)  # None: everywhere
             if probability is not None:  # drawn for every entity, so that the stream does not depend on `when`
-                p = probability(scope, rows=n) if callable(probability) else probability
+                p = _run(probability, scope, n) if isinstance(probability, CompiledExpression) else probability
                 drawn = self.np_random.random(n) < p
                 mask = drawn if mask is None else mask & drawn
             if mask is not None and not mask.any():
                 continue
-            new = [(name, expr(scope, rows=n)) for name, expr in sets]
+            new = [(name, _run(expr, scope, n)) for name, expr in sets]
             everywhere = mask is None or mask.all()
             for name, value in new:
                 old = fields[name]
@@ -299,11 +303,11 @@ class NormEnv(ParallelEnv):
         if None not in self._scopes:
             x, y = self.robot_cell
             base: dict[str, Any] = {"robot": {"x": x, "y": y, "at_goal": self._terminal[self.state_index]},
-                                    "t": self.t, "N": self.world.scenario.objects, "params": self._params}
-            for layout in self.kinds.values():
-                fields = self.status.get(layout.name)
+                                    "t": self.t, "N": self._objects, "params": self._params}
+            for name, single in self._kind_forms:
+                fields = self.status.get(name)
                 if fields is not None:
-                    base[layout.name] = {f: v[0] for f, v in fields.items()} if layout.spec.single else fields
+                    base[name] = {f: v[0] for f, v in fields.items()} if single else fields
             self._scopes[None] = base
         scope = self._scopes[None]
         if kind is not None:
@@ -399,6 +403,15 @@ def _status_space(layout: KindLayout) -> spaces.Box:
         low.append(bounds[0])
         high.append(bounds[1])
     return spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
+
+
+def _run(expr: CompiledExpression, scope: dict[str, Any], rows: int) -> np.ndarray:
+    """An expression's value for every entity, straight from its vectorised form (the hot path of a step);
+    a run-time fault is reported at the expression's place in its file."""
+    try:
+        return expr.vector(scope, rows)
+    except ExprError as error:
+        raise expr.error(f"evaluation failed: {error.message}") from None
 
 
 def _compiled_rules(layout: KindLayout, expressions: dict[tuple, Any]) -> list[tuple[Any, Any, list[tuple[str, Any]]]]:
