@@ -85,6 +85,7 @@ def rollout(
     monitor = NormMonitor(world)
     referee = judge(world)  # the metrics' norms: the scenario's own, even when the robot follows another file
     judging = monitor if referee is world else NormMonitor(referee)
+    monitors = [monitor] if judging is monitor else [monitor, judging]
     outcomes: list[dict[str, np.ndarray]] = []
     lengths, frames = [], []
     steps: dict[str, list] = {"states": [], "contexts": [], "actions": []}
@@ -94,30 +95,27 @@ def rollout(
         observations, _ = env.reset(seed=s)
         for i, (agent, policy) in enumerate(policies.items()):
             policy.reset(env, agent, np.random.default_rng([s, i]))
-        monitor.reset()
-        judging.reset()
+        for m in monitors:
+            m.reset()
         length = 0
         while env.agents:
             if e < render_episodes:
                 frames.append(env.render())
-            monitor.observe(env)
-            if judging is not monitor:
-                judging.observe(env)
+            for m in monitors:
+                m.observe(env)
             actions = {agent: policies[agent].act(observations[agent]) for agent in env.agents}
             if record:
                 steps["states"].append(env.state_index)
                 steps["contexts"].append(observations[ROBOT]["observation"][2:])
                 steps["actions"].append(actions[ROBOT])
             observations, *_ = env.step(actions)
-            monitor.judge(env.state_index)
-            if judging is not monitor:
-                judging.judge(env.state_index)
+            for m in monitors:
+                m.judge(env.state_index)
             length += 1
         if e < render_episodes:
             frames.append(env.render())
-        monitor.finish()
-        if judging is not monitor:
-            judging.finish()
+        for m in monitors:
+            m.finish()
         outcomes.append(judging.episode_counts())
         lengths.append(length)
         bar.update(1)

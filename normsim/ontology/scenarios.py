@@ -313,7 +313,7 @@ def _check_declaration(scenario: Scenario, where: _Where) -> list[NormsimError]:
             problems += exc.flatten()
     problems += _check_behaviours(scenario, where)
     problems += _check_norm_file(scenario, where)
-    if not problems and not where.is_overridden(("norms",)):  # metrics judge by the file's own norms
+    if not problems and scenario.judged_by_own_norms:  # metrics are defined on the file's own norms
         problems += _check_metrics(scenario, where)
     return problems
 
@@ -366,9 +366,7 @@ def _literal(value: Any) -> str:
     """A YAML value of a ``set:`` as CEL source (``true``, ``3``, ``2.0``)."""
     if isinstance(value, bool):
         return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value) if "." in repr(value) or "e" in repr(value) else f"{value}.0"
-    return str(value)
+    return repr(value) if isinstance(value, float) else str(value)  # a float's repr always reads as a CEL double
 
 
 def available_behaviours() -> dict[str, Any]:

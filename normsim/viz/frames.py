@@ -100,10 +100,6 @@ _FONT = 8  # points
 _SMALL_FONT = 7
 
 
-def _status_key(status: str) -> str:
-    return status if status in STATUS_COLORS else "unknown"
-
-
 # --------------------------------------------------------------------------- #
 # Atomic writes
 # --------------------------------------------------------------------------- #
@@ -431,6 +427,10 @@ class FrameRenderer:
                 t.set_visible(False)
                 t.set_text("")
 
+    def _key(self, status: str) -> str:
+        """The marker line a status is drawn with: its own (built in or declared), else ``unknown``'s."""
+        return status if status in self._human_lines else "unknown"
+
     def _add_status(self, status: str, color: str) -> None:
         """A status a scenario declared with its own colour: a marker line and a legend entry of its own."""
         ln = Line2D([], [], linestyle="none", marker="o", markersize=self._human_ms, markerfacecolor=color,
@@ -441,7 +441,7 @@ class FrameRenderer:
 
     def _set_legend(self, statuses: set[str], has_goal: bool, has_entities: bool) -> None:
         if self.legend_statuses is not None:
-            wanted = [_status_key(s) for s in self.legend_statuses]
+            wanted = [self._key(s) for s in self.legend_statuses]
         else:
             wanted = [s for s in _STATUS_ORDER if s in statuses] + sorted(s for s in statuses if s not in _STATUS_ORDER)
         entries: list[tuple[str, str]] = []  # (label, status key)
@@ -584,7 +584,7 @@ class FrameRenderer:
             if h.status not in self._human_lines and h.color is not None:
                 self._add_status(h.status, h.color)
                 by_key[h.status] = []
-            k = h.status if h.status in self._human_lines else "unknown"
+            k = self._key(h.status)
             present.add(k)
             by_key[k].append((float(h.x), float(h.y)))
         for k, ln in self._human_lines.items():

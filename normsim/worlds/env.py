@@ -61,9 +61,8 @@ class NormEnv(ParallelEnv):
         self._terminal = mdp.terminal.tolist()
         self._params = dict(world.scenario.params)
         self._expressions = _compiled_declaration(world)
-        self._policy_codes = {k.name: [np.array([k.spec.actions.index(a) for a in line.choices]) for line in k.spec.policy]
-                              for k in self.kinds.values()}
         self._rules = {k.name: _compiled_rules(k, self._expressions) for k in self.kinds.values()}
+        self._policies = {k.name: _compiled_policy(k, self._expressions) for k in self.kinds.values()}
         self._agent_kinds = [k for k in self.kinds.values() if k.spec.agent]
         self._action_names = {k.name: np.asarray(k.spec.actions) for k in self._agent_kinds}
         self._action_counts = {k.name: len(k.spec.actions) for k in self._agent_kinds}
@@ -209,7 +208,7 @@ class NormEnv(ParallelEnv):
         return fields
 
     def _draw(self, draw: UniformInt | Uniform | Bernoulli, at: tuple, n: int) -> np.ndarray:
-        names = {"params": self._params, "N": self.world.scenario.objects}
+        names = self.world.static_scope()
 
         def bound(key: tuple, value: Any) -> Any:
             return self._expressions[at + key](names) if isinstance(value, str) else value
@@ -229,8 +228,7 @@ class NormEnv(ParallelEnv):
             scope = self.scope(layout.name)
             mask = None if when is None else _run(when, scope, n)  # None: everywhere
             if probability is not None:  # drawn for every entity, so that the stream does not depend on `when`
-                p = _run(probability, scope, n) if isinstance(probability, CompiledExpression) else probability
-                drawn = self.np_random.random(n) < p
+                drawn = self.np_random.random(n) < _probability(probability, scope, n)
                 mask = drawn if mask is None else mask & drawn
             if mask is not None and not mask.any():
                 continue
@@ -249,16 +247,13 @@ class NormEnv(ParallelEnv):
         return int(self._scripted[layout.name][i])
 
     def _policy(self, layout: KindLayout) -> np.ndarray:
-        n, rng, spec = layout.count, self._policy_random[layout.name], layout.spec
+        n, rng = layout.count, self._policy_random[layout.name]
         scope = self.scope(layout.name)
         chosen = np.full(n, -1, np.int64)
-        for index, line in enumerate(spec.policy):
-            at = ("entities", layout.name, "policy", index)
-            holds = np.asarray(self._expressions[at + ("when",)](scope, rows=n), bool) & (chosen < 0)
-            if line.probability != 1.0:  # drawn for every entity, so that the stream does not depend on `when`
-                p = self._expressions[at + ("probability",)](scope, rows=n) if isinstance(line.probability, str) else line.probability
-                holds &= rng.random(n) < p
-            codes = self._policy_codes[layout.name][index]
+        for when, probability, codes in self._policies[layout.name]:
+            holds = chosen < 0 if when is None else _run(when, scope, n) & (chosen < 0)
+            if probability is not None:  # drawn for every entity, so that the stream does not depend on `when`
+                holds &= rng.random(n) < _probability(probability, scope, n)
             pick = codes[rng.integers(len(codes), size=n)] if len(codes) > 1 else codes[0]
             chosen = np.where(holds, pick, chosen)
             if (chosen >= 0).all():
@@ -414,16 +409,32 @@ def _run(expr: CompiledExpression, scope: dict[str, Any], rows: int) -> np.ndarr
         raise expr.error(f"evaluation failed: {error.message}") from None
 
 
+def _probability(probability: CompiledExpression | float, scope: dict[str, Any], rows: int) -> Any:
+    return _run(probability, scope, rows) if isinstance(probability, CompiledExpression) else probability
+
+
+def _condition(line: Any, at: tuple, expressions: dict[tuple, Any]) -> tuple[Any, Any]:
+    """A rule's or a policy line's ``when`` (None: every entity) and probability (None when 1, a number, or an expression)."""
+    when = None if line.when.strip() == "true" else expressions[at + ("when",)]
+    probability = None if line.probability == 1.0 else (
+        expressions[at + ("probability",)] if isinstance(line.probability, str) else float(line.probability))
+    return when, probability
+
+
 def _compiled_rules(layout: KindLayout, expressions: dict[tuple, Any]) -> list[tuple[Any, Any, list[tuple[str, Any]]]]:
-    """Per rule: its ``when``, its probability (None when 1, a number, or an expression) and its ``set`` expressions."""
+    """Per rule: its condition (``_condition``) and its ``set`` expressions."""
     rules = []
     for index, rule in enumerate(layout.spec.rules):
         at = ("entities", layout.name, "rules", index)
-        probability = None if rule.probability == 1.0 else (
-            expressions[at + ("probability",)] if isinstance(rule.probability, str) else float(rule.probability))
-        when = None if rule.when.strip() == "true" else expressions[at + ("when",)]  # None: every entity
-        rules.append((when, probability, [(name, expressions[at + ("set", name)]) for name in rule.set]))
+        rules.append((*_condition(rule, at, expressions), [(name, expressions[at + ("set", name)]) for name in rule.set]))
     return rules
+
+
+def _compiled_policy(layout: KindLayout, expressions: dict[tuple, Any]) -> list[tuple[Any, Any, np.ndarray]]:
+    """Per policy line: its condition (``_condition``) and the action indices it picks from."""
+    spec = layout.spec
+    return [(*_condition(line, ("entities", layout.name, "policy", index), expressions),
+             np.array([spec.actions.index(a) for a in line.choices])) for index, line in enumerate(spec.policy)]
 
 
 def _reads_distance(kind: str, world: World) -> bool:

@@ -131,12 +131,13 @@ class World:
         if isinstance(spec.count, int):
             count = spec.count
         else:
-            count = int(self.scenario.expression("entities", name, "count")(self._static_names()))
+            count = int(self.scenario.expression("entities", name, "count")(self.static_scope()))
         if count < 0:
             raise self.scenario.error(("entities", name, "count"), f"gives {count} entities: a count cannot be negative")
         return count
 
-    def _static_names(self) -> dict:
+    def static_scope(self) -> dict:
+        """The names every expression may read before anything moves: ``params`` and ``N``."""
         sc = self.scenario
         return {"params": dict(sc.params), "N": sc.objects}
 
@@ -194,7 +195,7 @@ class World:
         """A static expression (robot, self's place, params, N) on every robot cell: floats, in [0, 1] if ``unit``."""
         cells = self.mdp.cells if cells is None else cells
         goal = self._goal_mask(len(cells)) if goal is None else goal
-        names = {**self._static_names(), "robot": {"x": cells[:, 0], "y": cells[:, 1], "at_goal": goal}}
+        names = {**self.static_scope(), "robot": {"x": cells[:, 0], "y": cells[:, 1], "at_goal": goal}}
         if kind is not None:
             x, y = self.kinds[kind].cells[local]
             names["self"] = {"x": int(x), "y": int(y), "index": int(local)}
