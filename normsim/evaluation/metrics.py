@@ -11,9 +11,9 @@ counts that ``NormMonitor.episode_counts`` gives, stacked over episodes ([E, K])
 """
 from __future__ import annotations
 
-import numpy as np
-
 import weakref
+
+import numpy as np
 
 from normsim.worlds import World, make_world
 

@@ -104,10 +104,6 @@ class CompiledExpression:
         except vector.ExprError as exc:
             raise self.error(f"evaluation failed: {exc.message}") from None
 
-    @property
-    def names(self) -> frozenset[str]:
-        return self.vector.names if self.vector is not None else frozenset(self.program.variables())
-
     def error(self, message: str) -> ExpressionError:
         """An error about this expression's value, at its position in its file."""
         return ExpressionError(message, file=self.file, line=self.line, col=self.col, field=self.field)

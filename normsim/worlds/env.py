@@ -12,7 +12,7 @@ expression of the file is evaluated once per step for all entities of a kind
 """
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -20,7 +20,6 @@ from pettingzoo import ParallelEnv
 
 from normsim.ontology import CompiledExpression
 from normsim.ontology.entities import Bernoulli, Uniform, UniformInt
-from normsim.ontology.vector import ExprError
 from normsim.worlds.behaviours import load_behaviour
 from normsim.worlds.world import KindLayout, World
 
@@ -60,9 +59,9 @@ class NormEnv(ParallelEnv):
         self._next = mdp.next_state.tolist()
         self._terminal = mdp.terminal.tolist()
         self._params = dict(world.scenario.params)
-        self._expressions = _compiled_declaration(world)
-        self._rules = {k.name: _compiled_rules(k, self._expressions) for k in self.kinds.values()}
-        self._policies = {k.name: _compiled_policy(k, self._expressions) for k in self.kinds.values()}
+        self._expression = world.scenario.expression  # the compiled expressions of the file, by their place in it
+        self._rules = {k.name: _compiled_rules(k, self._expression) for k in self.kinds.values()}
+        self._policies = {k.name: _compiled_policy(k, self._expression) for k in self.kinds.values()}
         self._agent_kinds = [k for k in self.kinds.values() if k.spec.agent]
         self._action_names = {k.name: np.asarray(k.spec.actions) for k in self._agent_kinds}
         self._action_counts = {k.name: len(k.spec.actions) for k in self._agent_kinds}
@@ -199,7 +198,7 @@ class NormEnv(ParallelEnv):
                 value = fields[name]
             elif isinstance(initial, str):
                 self._changed()
-                value = self._expressions[at](self.scope(layout.name), rows=n)
+                value = self._expression(*at)(self.scope(layout.name), rows=n)
             elif isinstance(initial, (UniformInt, Uniform, Bernoulli)):
                 value = self._draw(initial, at, n)
             else:
@@ -211,7 +210,7 @@ class NormEnv(ParallelEnv):
         names = self.world.static_scope()
 
         def bound(key: tuple, value: Any) -> Any:
-            return self._expressions[at + key](names) if isinstance(value, str) else value
+            return self._expression(*at, *key)(names) if isinstance(value, str) else value
 
         if isinstance(draw, Bernoulli):
             return self.np_random.random(n) < bound(("bernoulli",), draw.bernoulli)
@@ -226,13 +225,13 @@ class NormEnv(ParallelEnv):
         n, fields = layout.count, self.status[layout.name]
         for when, probability, sets in self._rules[layout.name]:
             scope = self.scope(layout.name)
-            mask = None if when is None else _run(when, scope, n)  # None: everywhere
+            mask = None if when is None else when(scope, rows=n)  # None: everywhere
             if probability is not None:  # drawn for every entity, so that the stream does not depend on `when`
                 drawn = self.np_random.random(n) < _probability(probability, scope, n)
                 mask = drawn if mask is None else mask & drawn
             if mask is not None and not mask.any():
                 continue
-            new = [(name, _run(expr, scope, n)) for name, expr in sets]
+            new = [(name, expr(scope, rows=n)) for name, expr in sets]
             everywhere = mask is None or mask.all()
             for name, value in new:
                 old = fields[name]
@@ -251,7 +250,7 @@ class NormEnv(ParallelEnv):
         scope = self.scope(layout.name)
         chosen = np.full(n, -1, np.int64)
         for when, probability, codes in self._policies[layout.name]:
-            holds = chosen < 0 if when is None else _run(when, scope, n) & (chosen < 0)
+            holds = chosen < 0 if when is None else when(scope, rows=n) & (chosen < 0)
             if probability is not None:  # drawn for every entity, so that the stream does not depend on `when`
                 holds &= rng.random(n) < _probability(probability, scope, n)
             pick = codes[rng.integers(len(codes), size=n)] if len(codes) > 1 else codes[0]
@@ -338,7 +337,8 @@ class NormEnv(ParallelEnv):
             color = np.full(n, None, dtype=object)
             free = np.ones(n, bool)
             for index, show in enumerate(spec.display):
-                holds = np.asarray(self._expressions[("entities", layout.name, "display", index, "when")](self.scope(layout.name), rows=n), bool) & free
+                when = self._expression("entities", layout.name, "display", index, "when")
+                holds = np.asarray(when(self.scope(layout.name), rows=n), bool) & free
                 status[holds], color[holds] = show.status, show.color
                 free &= ~holds
             for i in range(n):
@@ -400,40 +400,34 @@ def _status_space(layout: KindLayout) -> spaces.Box:
     return spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
 
 
-def _run(expr: CompiledExpression, scope: dict[str, Any], rows: int) -> np.ndarray:
-    """An expression's value for every entity, straight from its vectorised form (the hot path of a step);
-    a run-time fault is reported at the expression's place in its file."""
-    try:
-        return expr.vector(scope, rows)
-    except ExprError as error:
-        raise expr.error(f"evaluation failed: {error.message}") from None
-
-
 def _probability(probability: CompiledExpression | float, scope: dict[str, Any], rows: int) -> Any:
-    return _run(probability, scope, rows) if isinstance(probability, CompiledExpression) else probability
+    return probability(scope, rows=rows) if isinstance(probability, CompiledExpression) else probability
 
 
-def _condition(line: Any, at: tuple, expressions: dict[tuple, Any]) -> tuple[Any, Any]:
+ExpressionAt = Callable[..., CompiledExpression]  # ``Scenario.expression``: a compiled expression by its place
+
+
+def _condition(line: Any, at: tuple, expression: ExpressionAt) -> tuple[Any, Any]:
     """A rule's or a policy line's ``when`` (None: every entity) and probability (None when 1, a number, or an expression)."""
-    when = None if line.when.strip() == "true" else expressions[at + ("when",)]
+    when = None if line.when.strip() == "true" else expression(*at, "when")
     probability = None if line.probability == 1.0 else (
-        expressions[at + ("probability",)] if isinstance(line.probability, str) else float(line.probability))
+        expression(*at, "probability") if isinstance(line.probability, str) else float(line.probability))
     return when, probability
 
 
-def _compiled_rules(layout: KindLayout, expressions: dict[tuple, Any]) -> list[tuple[Any, Any, list[tuple[str, Any]]]]:
+def _compiled_rules(layout: KindLayout, expression: ExpressionAt) -> list[tuple[Any, Any, list[tuple[str, Any]]]]:
     """Per rule: its condition (``_condition``) and its ``set`` expressions."""
     rules = []
     for index, rule in enumerate(layout.spec.rules):
         at = ("entities", layout.name, "rules", index)
-        rules.append((*_condition(rule, at, expressions), [(name, expressions[at + ("set", name)]) for name in rule.set]))
+        rules.append((*_condition(rule, at, expression), [(name, expression(*at, "set", name)) for name in rule.set]))
     return rules
 
 
-def _compiled_policy(layout: KindLayout, expressions: dict[tuple, Any]) -> list[tuple[Any, Any, np.ndarray]]:
+def _compiled_policy(layout: KindLayout, expression: ExpressionAt) -> list[tuple[Any, Any, np.ndarray]]:
     """Per policy line: its condition (``_condition``) and the action indices it picks from."""
     spec = layout.spec
-    return [(*_condition(line, ("entities", layout.name, "policy", index), expressions),
+    return [(*_condition(line, ("entities", layout.name, "policy", index), expression),
              np.array([spec.actions.index(a) for a in line.choices])) for index, line in enumerate(spec.policy)]
 
 
@@ -443,11 +437,6 @@ def _reads_distance(kind: str, world: World) -> bool:
              for field in ("activation", "deactivation")]
     declared = [expr for path, expr in world.scenario.expressions.items() if path[:2] == ("entities", kind)]
     return any(expr.vector is not None and ("self", "distance") in expr.vector.fields for expr in norms + declared)
-
-
-def _compiled_declaration(world: World) -> dict[tuple, Any]:
-    """Every compiled expression of the scenario's entity declarations, by its path."""
-    return {path: expr for path, expr in world.scenario.expressions.items() if path[0] == "entities"}
 
 
 class ScriptedPolicy:
