@@ -26,7 +26,7 @@ def cmd_demos(args: argparse.Namespace) -> int:
     from normsim.evaluation.rollout import rollout
     from normsim.provenance import demos_provenance
 
-    output_file(args.out)
+    output_file(args.out, overwrite=args.overwrite)
     world = cliargs.world(args)
     result = rollout(world, episodes=args.episodes, seed=args.seed, record=True, progress=True)
     save_demonstrations(replace(result.demos, provenance=demos_provenance(world)), args.out)
@@ -60,7 +60,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     if args.render:
         if args.episodes < 1:
             raise NormsimError("--render needs at least one episode", field="--episodes")
-        output_file(args.render, "--render")
+        output_file(args.render, "--render", overwrite=args.overwrite)
     world = cliargs.world(args)
     agents = list(make_env(world).possible_agents)
     robot, humans = None, {}
@@ -317,6 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=count(1), default=200)
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", required=True, help="the .npz file to write")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
 
     p = sub.add_parser("rollout", help="run multi-agent episodes with a policy per agent")
     cliargs.scenario_args(p)
@@ -325,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=count(0), default=100)
     p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--render", metavar="FILE.gif", help="save the first episode as an animated GIF")
+    p.add_argument("--overwrite", action="store_true", help="replace --render's file if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("train", help="fit a learner to demonstrations")

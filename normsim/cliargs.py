@@ -86,12 +86,15 @@ def world(args: argparse.Namespace):
     return make_world(scenario)
 
 
-def output_file(path: str, flag: str = "--out") -> Path:
-    """An output file's absolute path, checked before any work."""
+def output_file(path: str, flag: str = "--out", overwrite: bool = False) -> Path:
+    """An output file's absolute path, checked before any work; an existing file is replaced only with ``--overwrite``."""
     try:
-        return check_output_file(path)
+        target = check_output_file(path)
     except FileRefused as error:
         raise NormsimError(str(error), file=path, field=flag) from None
+    if target.exists() and not overwrite:
+        raise NormsimError("exists; pass --overwrite to replace it", file=path, field=flag)
+    return target
 
 
 def output_folder(path: str, flag: str = "--out") -> Path:

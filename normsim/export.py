@@ -364,6 +364,7 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
     scenario_args(p)
     p.add_argument("--model", required=True, help="a folder written by `normsim train` (a learner with rewards and activations)")
     p.add_argument("--out", required=True, help="the norm file to write (YAML)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.add_argument("--episodes", type=count(1), default=100, help="held-out episodes of the learned policy to fit activations on")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--threshold", type=_share, default=0.5, help="a status counts as active at this share of the peak pay")
@@ -383,7 +384,7 @@ def _share(text: str) -> float:
 
 
 def cmd_export_norms(args: argparse.Namespace) -> int:
-    output_file(args.out)
+    output_file(args.out, overwrite=args.overwrite)
     world = cliargs.world(args)
     result = export_norms(args.model, world, args.out, episodes=args.episodes, seed=args.seed, threshold=args.threshold)
     print(f"{result.path}: {len(result.norms)} norms from {args.model} "

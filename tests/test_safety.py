@@ -360,3 +360,22 @@ def test_every_command_takes_missing_refuses_misplaced_and_reports_unwritable_ou
         if name != "export-norms":  # (a 3-iteration model may pay no norm: nothing to export)
             assert code == 0 and (tmp_path / "missing" / name / "deeper").exists(), (name, err)
     assert not list(tmp_path.rglob(".*.tmp*"))
+
+
+def test_an_existing_output_file_is_replaced_only_when_asked(party, tmp_path):
+    """demos --out, rollout --render, export-norms --out: an existing file is refused, untouched, without --overwrite."""
+    demos, gif = tmp_path / "d.npz", tmp_path / "e.gif"
+    assert run("demos", party["scenario"], "--episodes", 1, "--out", demos)[0] == 0
+    assert run("rollout", party["scenario"], "--episodes", 1, "--render", gif)[0] == 0
+    before = snapshot(tmp_path)
+    assert "exists; pass --overwrite to replace it" in refused("demos", party["scenario"], "--episodes", 2, "--out", demos)
+    assert "--render: exists" in refused("rollout", party["scenario"], "--episodes", 1, "--render", gif)
+    assert "--out: exists" in refused("export-norms", party["scenario"], "--model", party["model"], "--out", demos)
+    assert snapshot(tmp_path) == before
+    assert run("demos", party["scenario"], "--episodes", 2, "--out", demos, "--overwrite")[0] == 0
+    assert snapshot(tmp_path) != before
+
+
+def test_a_parameter_that_is_no_number_is_one_line_at_its_place(party):
+    message = refused("rollout", party["scenario"], "--episodes", 1, "--set", "params.want_duration=soon")
+    assert message == "normsim: <override>: params.want_duration: must be a number or a bool, got 'soon'"

@@ -8,7 +8,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import Field, PrivateAttr, ValidationError, model_validator
+from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from normsim.errors import NormsimError, OntologyError
 from normsim.ontology.entities import Bernoulli, EntityKind, Metric, Uniform, UniformInt
@@ -102,6 +102,17 @@ class Scenario(FrozenModel):
     _compiled: dict[NodePath, CompiledExpression] = PrivateAttr(default_factory=dict)
     _overrides: dict[str, Any] = PrivateAttr(default_factory=dict)
     _where: _Where | None = PrivateAttr(default=None)
+
+    @field_validator("params", mode="before")
+    @classmethod
+    def _plain_values(cls, value: Any) -> Any:
+        """One message for a parameter that is no number or bool (not one per member of the union)."""
+        if isinstance(value, dict):
+            problems = [((name,), f"must be a number or a bool, got {item!r}") for name, item in value.items()
+                        if not isinstance(item, (bool, int, float))]
+            if problems:
+                raise Located(problems)
+        return value
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
