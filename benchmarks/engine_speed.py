@@ -4,7 +4,8 @@
 
 Each measurement runs in a fresh process per code base (``PYTHONPATH`` picks it), alternating
 the two, so both see the same machine load: random-play steps per second (every agent random,
-``benchmarks/env_throughput.py``'s loop), and the wall time of a whole
+``benchmarks/env_throughput.py``'s loop; in each process the best of ``--rounds`` runs, as
+timeit does, since a shared machine's slow spells last seconds), and the wall time of a whole
 ``normsim demos cocktail_party --episodes 200`` process. Writes
 ``benchmarks/results/engine_speed.json`` with every repeat and the medians' ratios.
 """
@@ -25,7 +26,7 @@ THROUGHPUT = """
 import sys
 sys.path.insert(0, {bench!r})
 from env_throughput import steps_per_second
-print(steps_per_second({scenario!r}, {objects}, {steps}))
+print(steps_per_second({scenario!r}, {objects}, {steps}, rounds={rounds}))
 """
 
 
@@ -33,8 +34,8 @@ def _env(code: Path) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(code), "OMP_NUM_THREADS": "1"}
 
 
-def throughput(code: Path, scenario: str, objects: int, steps: int) -> float:
-    script = THROUGHPUT.format(bench=str(HERE), scenario=scenario, objects=objects, steps=steps)
+def throughput(code: Path, scenario: str, objects: int, steps: int, rounds: int) -> float:
+    script = THROUGHPUT.format(bench=str(HERE), scenario=scenario, objects=objects, steps=steps, rounds=rounds)
     done = subprocess.run([sys.executable, "-c", script], env=_env(code), capture_output=True, text=True, check=True, cwd=code)
     return float(done.stdout.strip().splitlines()[-1])
 
@@ -52,7 +53,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", type=Path, required=True, help="a checkout of the code to compare against")
     parser.add_argument("--objects", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--steps", type=int, default=10_000, help="steps per round of random play")
+    parser.add_argument("--rounds", type=int, default=5, help="rounds per process: the best counts")
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
@@ -61,8 +63,8 @@ def main() -> None:
                                                for name in codes}
     for repeat in range(args.repeats):
         for name, code in codes.items():
-            rows[name]["party_steps_per_s"].append(throughput(code, "cocktail_party", args.objects, args.steps))
-            rows[name]["marathon_steps_per_s"].append(throughput(code, "marathon", args.objects, args.steps))
+            rows[name]["party_steps_per_s"].append(throughput(code, "cocktail_party", args.objects, args.steps, args.rounds))
+            rows[name]["marathon_steps_per_s"].append(throughput(code, "marathon", args.objects, args.steps, args.rounds))
             rows[name]["party_demos_s"].append(demos_seconds(code, "cocktail_party", args.objects, args.episodes))
         print(f"repeat {repeat + 1}/{args.repeats}: " + ", ".join(f"{n} {r['party_steps_per_s'][-1]:,.0f} steps/s, "
                                                               f"{r['party_demos_s'][-1]:.1f} s demos" for n, r in rows.items()))
@@ -74,7 +76,7 @@ def main() -> None:
     out.parent.mkdir(exist_ok=True)
     from normsim.files import write_atomic
 
-    write_atomic(out, json.dumps({"objects": args.objects, "steps": args.steps, "episodes": args.episodes,
+    write_atomic(out, json.dumps({"objects": args.objects, "steps": args.steps, "rounds": args.rounds, "episodes": args.episodes,
                                   "baseline": str(args.baseline), "runs": rows, "median": median,
                                   "ratio_this_over_baseline": ratios}, indent=2) + "\n")
 

@@ -17,8 +17,13 @@ from normsim.files import write_atomic
 from normsim.worlds import make_env
 
 
-def steps_per_second(scenario: str, objects: int, steps: int, seed: int = 0) -> float:
+def steps_per_second(scenario: str, objects: int, steps: int, seed: int = 0, rounds: int = 1) -> float:
+    """Random play's rate: the best of ``rounds`` runs of ``steps`` steps each (the least disturbed, as timeit takes)."""
     env = make_env(scenario, objects=objects)
+    return max(_play(env, steps, seed + r) for r in range(rounds))
+
+
+def _play(env, steps: int, seed: int) -> float:
     rng = np.random.default_rng(seed)
     spaces = {agent: env.action_space(agent) for agent in env.possible_agents}
     observations, _ = env.reset(seed=seed)

@@ -83,6 +83,20 @@ def test_same_seed_same_episode_and_policies_never_change_the_dynamics():
         assert all(np.array_equal(x, y) and np.array_equal(x, z) for x, y, z in zip(a, b, c))
 
 
+@pytest.mark.parametrize("scenario, objects", [("cocktail_party", 5), ("marathon", 5), ("hospital_ward", 3)])
+def test_tables_of_fixed_parts_change_no_episode(scenario, objects, monkeypatch):
+    """Rules, policies and norm switches read their fixed parts (``robot.x == self.x``) from tables over
+    all cells: the episodes, norm events and recorded steps are those of plain evaluation."""
+    world = make_world(scenario, objects=objects)
+    humans = {name: RandomPolicy() for name in make_env(world).possible_agents[1:2]}  # one random human, the rest scripted
+    tabulated = rollout(world, episodes=6, seed=3, humans=humans, record=True)
+    monkeypatch.setattr(type(world), "tabulated", lambda self, expr, kind: expr)
+    plain = rollout(make_world(scenario, objects=objects), episodes=6, seed=3, humans=humans, record=True)
+    assert tabulated.norms == plain.norms and tabulated.metrics == plain.metrics
+    for name in ("offsets", "states", "contexts", "actions"):
+        assert np.array_equal(getattr(tabulated.demos, name), getattr(plain.demos, name)), name
+
+
 def test_metrics_are_the_norm_report_read_as_declared():
     world = make_world("hospital_ward", objects=3)
     result = rollout(world, episodes=30, seed=2, humans={"patient_1": RandomPolicy()})

@@ -345,6 +345,71 @@ def test_overflow_wraps_without_crashing() -> None:
         compile_vector("int(1e30)", TYPES)({})
 
 
+# ------------------------------------------------- parts fixed per robot cell, tabulated
+
+CELLS = np.array([(x, y) for x in range(-2, 3) for y in range(-2, 3)], dtype=np.int64)  # the robot's cells
+STATIC = [("robot", "x"), ("robot", "y"), ("robot", "at_goal"), ("self", "x"), ("self", "y"), ("self", "index")]
+
+
+def tabulating(places: np.ndarray, calls: list[Any]) -> Any:
+    """A ``tabulate`` as a simulator writes one: each part over every robot cell and entity, then a lookup by ``@cell``."""
+    names = {"robot": {"x": CELLS[:, :1], "y": CELLS[:, 1:], "at_goal": (CELLS[:, :1] == 2)},
+             "self": {"x": places[None, :, 0], "y": places[None, :, 1], "index": np.arange(len(places))[None]}}
+
+    def tabulate(run: Any) -> Any:
+        calls.append(run)
+        table = np.ascontiguousarray(np.broadcast_to(run(names, None), (len(CELLS), len(places))))
+        return lambda env, mask: table[env["@cell"]]
+    return tabulate
+
+
+def check_tabulated(source: str, seed: int) -> None:
+    """With its fixed parts tabulated, an expression gives what it gives without, raising included."""
+    rng = np.random.default_rng(seed)
+    env = random_env(rng, 5, items=int(rng.integers(0, 4)))
+    places = np.stack([env["self"]["x"], env["self"]["y"]], axis=1)
+    cell = int(rng.integers(len(CELLS)))
+    env["robot"] = {"x": int(CELLS[cell, 0]), "y": int(CELLS[cell, 1]), "at_goal": bool(CELLS[cell, 0] == 2)}
+    plain = compile_vector(source, TYPES)
+    tabulated = compile_vector(source, TYPES, STATIC, tabulating(places, []))
+    outcomes = []
+    for expr, names in ((plain, env), (tabulated, {**env, "@cell": cell})):
+        try:
+            outcomes.append(expr(names, rows=5).tolist())
+        except ExprEvaluationError:
+            outcomes.append("raises")
+    assert outcomes[0] == outcomes[1] or all(map(_same_or_nan, outcomes[0], outcomes[1])), (source, outcomes)
+
+
+def _same_or_nan(a: Any, b: Any) -> bool:
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+
+
+@pytest.mark.parametrize("source", EXPRESSIONS)
+def test_tabulated_parts_give_the_same_values(source: str) -> None:
+    for seed in range(6):
+        check_tabulated(source, seed)
+
+
+def test_only_the_largest_fixed_parts_are_tabulated() -> None:
+    places = np.array([[0, 0], [1, -1], [2, 2]])
+
+    def parts(source: str) -> int:
+        calls: list[Any] = []
+        compile_vector(source, TYPES, STATIC, tabulating(places, calls))
+        return len(calls)
+
+    assert parts("robot.x == self.x && robot.y == self.y && self.wants") == 1  # one table for both comparisons
+    assert parts("robot.x == self.x && robot.y == self.y") == 1  # the whole expression
+    assert parts("self.wants && !self.served") == 0  # nothing fixed
+    assert parts("self.x") == 0  # a bare read gains nothing from a lookup
+    assert parts("a.exists(v, v.x == robot.x + 1)") == 0  # inside a macro: per element, never tabulated
+    assert parts("self.n != 0 ? robot.x * self.n : robot.y * 2") == 1  # robot.y * 2; robot.x * self.n reads self.n
+    assert parts("self.wants ? robot.y / 2 : 0") == 0  # an int division may raise: evaluated where needed
+    assert parts("robot.x > 0 && a.exists(v, v.wants)") == 1
+    assert compile_vector("self.wants", TYPES).constant is False and compile_vector("1 + 2", TYPES).constant is True
+
+
 # ------------------------------------------------------------ property test (hypothesis)
 
 hypothesis = pytest.importorskip("hypothesis")
@@ -405,3 +470,9 @@ def test_random_expressions_match_cel(kind: str, data: Any, seed: int) -> None:
     assert str(compile_vector(source, TYPES).type) == kind
     rng = np.random.default_rng(seed)
     check_against_cel(source, random_env(rng, 4, items=int(rng.integers(0, 4))), 4)
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kind=st.sampled_from(["int", "double", "bool", "string"]), data=st.data(), seed=st.integers(0, 2**16))
+def test_random_expressions_tabulated_give_the_same_values(kind: str, data: Any, seed: int) -> None:
+    check_tabulated(data.draw(expressions(kind, 4)), seed)

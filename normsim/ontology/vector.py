@@ -37,8 +37,8 @@ from __future__ import annotations
 import difflib
 import enum
 import operator
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, replace
 from typing import Any, Union
 
 import numpy as np
@@ -557,6 +557,7 @@ class _Code:
     raises: bool = False  # whether it can raise, so callers pass it a row mask
     ref: tuple[Any, ...] = ()  # objects: ('global', name) or ('var', level, list); lists: (name,)
     reads: bool = False  # a bare name or field: the result must be copied, not aliased
+    static: bool = False  # reads only names the caller declared static (see ``compile_vector``'s ``tabulate``)
 
 
 @dataclass
@@ -568,6 +569,8 @@ class _Scope:
     fields: set[tuple[str, str]] = field(default_factory=set)
     sized: set[str] = field(default_factory=set)  # lists whose length M is read
     quiet: list[bool] = field(default_factory=lambda: [False])  # numpy may warn: silence it
+    static: frozenset[tuple[str, str | None]] = frozenset()  # (name, field or None) the caller tabulates
+    tabulate: Callable[[Runner], Runner] | None = None
 
 
 def _constant(value: Any, type_: ScalarType) -> _Code:
@@ -577,11 +580,36 @@ def _constant(value: Any, type_: ScalarType) -> _Code:
 def _folded(code: _Code, parts: tuple[_Code, ...]) -> _Code:
     """The code, evaluated now when every part is constant (unless that raises: then at run time)."""
     if code.run is None or not all(p.const is not _NOT_CONSTANT for p in parts):
-        return code
+        return _marked(code, parts)
     try:
         return _constant(_py(code.run({}, None)), code.type)
     except ExprEvaluationError:
         return code
+
+
+def _marked(code: _Code, parts: tuple[_Code, ...]) -> _Code:
+    """The code, marked static when its parts are static or constant (and at least one is static)."""
+    if not code.raises and any(p.static for p in parts) and all(p.static or p.const is not _NOT_CONSTANT for p in parts):
+        return replace(code, static=True)
+    return code
+
+
+def _hoisted(scope: _Scope, *parts: _Code) -> tuple[_Code, ...]:
+    """The parts of an operation, each static one replaced by its table when the operation itself is not static.
+
+    A static part depends only on names that are fixed per robot cell (its cell, fixed
+    entities' cells, ``N``, ``params``): ``scope.tabulate`` evaluates it once for every
+    cell and returns a runner that looks the value up.
+    """
+    if scope.tabulate is None or all(p.static or p.const is not _NOT_CONSTANT for p in parts):
+        return parts
+    return tuple(_tabulated(p, scope) if p.static else p for p in parts)
+
+
+def _tabulated(code: _Code, scope: _Scope) -> _Code:
+    if code.reads:  # a bare read: a lookup would cost as much
+        return code
+    return _Code(code.type, scope.tabulate(code.run), raises=False, reads=True)  # type: ignore[misc]
 
 
 def _compile(node: _Node, scope: _Scope) -> _Code:
@@ -671,7 +699,8 @@ def _name(node: _Node, scope: _Scope) -> _Code:
         return _Code(type_, ref=("global", name))
     if isinstance(type_, ListOf):
         return _Code(type_, ref=(name,))
-    return _Code(type_, _reader(name, None, _row_shape(scope.depth)), reads=True)
+    static = scope.depth == 0 and (name, None) in scope.static
+    return _Code(type_, _reader(name, None, _row_shape(scope.depth)), reads=True, static=static)
 
 
 def _hint(word: str, choices: list[str]) -> str:
@@ -695,7 +724,8 @@ def _member(node: _Node, scope: _Scope) -> _Code:
     if target.ref[0] == "global":
         name = target.ref[1]
         scope.fields.add((name, key))
-        return _Code(type_, _reader(name, key, _row_shape(scope.depth)), reads=True)
+        static = scope.depth == 0 and (name, key) in scope.static
+        return _Code(type_, _reader(name, key, _row_shape(scope.depth)), reads=True, static=static)
     _, level, list_name = target.ref
     scope.fields.add((list_name, key))
     return _Code(type_, _reader(list_name, key, _row_shape(scope.depth - level)), reads=True)
@@ -761,7 +791,7 @@ def _method(node: _Node, scope: _Scope) -> _Code:
         raise ExprError(f"{method}() takes a variable name and a predicate: {method}(v, ...)", node.offset)
     list_name, variable = target.ref[0], args[0].value
     inner = _Scope(scope.types, {**scope.variables, variable: (scope.depth + 1, list_name, target.type.element)},
-                   scope.depth + 1, scope.names, scope.fields, scope.sized, scope.quiet)
+                   scope.depth + 1, scope.names, scope.fields, scope.sized, scope.quiet)  # nothing static inside
     pred = _value(args[1], inner)
     if pred.type != BOOL:
         raise ExprError(f"the predicate of {method}() must be a bool, got {pred.type}", _start(args[1]))
@@ -806,6 +836,7 @@ _RELATIONS = {"==": operator.eq, "!=": operator.ne, "<": operator.lt, "<=": oper
 def _binary(node: _Node, scope: _Scope) -> _Code:
     op = node.value
     left, right = _value(node.args[0], scope), _value(node.args[1], scope)
+    left, right = _hoisted(scope, left, right)
     if op in ("&&", "||"):
         for side in (left, right):
             if side.type != BOOL:
@@ -881,11 +912,11 @@ def _logic(op: str, left: _Code, right: _Code) -> _Code:
                 if isinstance(a, np.ndarray):
                     return a | rr(env, None)
                 return True if a else rr(env, None)
-    return _Code(BOOL, run, raises=left.raises or right.raises)
+    return _marked(_Code(BOOL, run, raises=left.raises or right.raises), (left, right))
 
 
 def _conditional(node: _Node, scope: _Scope) -> _Code:
-    cond, then, other = (_value(arg, scope) for arg in node.args)
+    cond, then, other = _hoisted(scope, *(_value(arg, scope) for arg in node.args))
     if cond.type != BOOL:
         raise ExprError(f"the condition of '? :' must be a bool, got {cond.type}", _start(node.args[0]))
     if then.type != other.type:
@@ -904,7 +935,7 @@ def _conditional(node: _Node, scope: _Scope) -> _Code:
         b = orun(env, _narrowed(mask, ~c) if guard_other else None)
         return np.where(c, a, b)
 
-    return _Code(then.type, run, raises=cond.raises or then.raises or other.raises)
+    return _marked(_Code(then.type, run, raises=cond.raises or then.raises or other.raises), (cond, then, other))
 
 
 # ------------------------------------------------------------------------- public
@@ -924,6 +955,11 @@ class VectorExpression:
     _run: Runner = field(repr=False)
     _quiet: bool = field(repr=False)  # needs numpy's floating-point warnings silenced
     _copy: bool = field(repr=False)  # a bare read: copy, so the result does not alias the input
+    constant: bool = False  # its value depends on no name: the same for every environment
+
+    def __post_init__(self) -> None:  # the result's numpy and Python types, looked up once (an Enum hashes in Python)
+        object.__setattr__(self, "_dtype", np.dtype(_DTYPES[self.type]))
+        object.__setattr__(self, "_cast", _PYTHON[self.type])
 
     def __call__(self, env: Env, rows: int | None = None) -> Any:
         """The value: shape [rows] when a row-valued input is used or ``rows`` is given, else a Python scalar.
@@ -936,24 +972,33 @@ class VectorExpression:
                 value = self._run(env, None)
         else:
             value = self._run(env, None)
+        dtype = self._dtype  # type: ignore[attr-defined]
         if isinstance(value, np.ndarray):
             if self.type is STRING:
                 value = value.astype(str) if value.dtype.kind != "U" else value
-            elif value.dtype != _DTYPES[self.type]:
-                value = value.astype(_DTYPES[self.type])
+            elif value.dtype != dtype:
+                value = value.astype(dtype)
             elif self._copy:
                 value = value.copy()
             if rows is not None and value.shape != (rows,):
                 value = np.broadcast_to(value, (rows,)).copy()
             return value
-        value = _PYTHON[self.type](value)
+        value = self._cast(value)  # type: ignore[attr-defined]
         if rows is None:
             return value
-        return np.full(rows, value) if self.type is STRING else np.full(rows, value, dtype=_DTYPES[self.type])
+        return np.full(rows, value) if self.type is STRING else np.full(rows, value, dtype=dtype)
 
 
-def compile_vector(source: str, types: Mapping[str, Type]) -> VectorExpression:
+def compile_vector(source: str, types: Mapping[str, Type], static: Iterable[tuple[str, str | None]] = (),
+                   tabulate: Callable[[Runner], Runner] | None = None) -> VectorExpression:
     """Parse, type-check and compile ``source``; ``types`` gives each name's type.
+
+    With ``tabulate``, every largest subexpression that reads only ``static`` names
+    (``(name, field)``, or ``(name, None)`` for a plain value) and cannot raise is handed
+    to it once, at compile time, as a runner; the runner it returns replaces it. A
+    simulator passes its robot's cell and fixed entity cells as static and returns a
+    lookup into a table over all cells, so that ``robot.x == self.x && self.wants`` costs
+    one lookup and one ``&`` per step.
 
     Raises ExprError (with the offset of the problem) for syntax errors, constructs outside
     the subset, unknown names or fields, and type errors.
@@ -962,8 +1007,10 @@ def compile_vector(source: str, types: Mapping[str, Type]) -> VectorExpression:
         if not isinstance(type_, (ScalarType, Object, ListOf)):
             raise TypeError(f"the type of {name!r} must be BOOL, INT, DOUBLE, STRING, an Object or a ListOf, not {type_!r}")
     tree = _Parser(source).parse()
-    scope = _Scope(types, {}, 0)
+    scope = _Scope(types, {}, 0, static=frozenset(static) if tabulate else frozenset(), tabulate=tabulate)
     code = _value(tree, scope)
+    if code.static:
+        code = _tabulated(code, scope)
     for name in scope.sized:  # the caller must pass one field of a sized list, for its length
         element = types[name].element  # type: ignore[union-attr]
         if element.fields and not any(n == name for n, _ in scope.fields):
@@ -976,5 +1023,6 @@ def compile_vector(source: str, types: Mapping[str, Type]) -> VectorExpression:
         _run=code.run,  # type: ignore[arg-type]
         _quiet=scope.quiet[0],
         _copy=code.reads,
+        constant=code.const is not _NOT_CONSTANT,
     )
 

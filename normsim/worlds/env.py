@@ -21,7 +21,7 @@ from pettingzoo import ParallelEnv
 from normsim.ontology import CompiledExpression
 from normsim.ontology.entities import Bernoulli, Uniform, UniformInt
 from normsim.worlds.behaviours import load_behaviour
-from normsim.worlds.world import KindLayout, World
+from normsim.worlds.world import CELL, KindLayout, World
 
 ROBOT = "robot"
 _NUMPY = {"bool": np.bool_, "int": np.int64, "float": np.float64}
@@ -55,13 +55,15 @@ class NormEnv(ParallelEnv):
                                **{a: spaces.Discrete(len(k.spec.actions)) for a, (k, _) in self.agent_of.items()}}
         self._masks = mdp.valid.astype(np.int8)
         self._cells = [(int(x), int(y)) for x, y in mdp.cells.tolist()]
+        self._at_goal = world.goal.tolist()
         self._valid = mdp.valid.tolist()
         self._next = mdp.next_state.tolist()
         self._terminal = mdp.terminal.tolist()
         self._params = dict(world.scenario.params)
         self._expression = world.scenario.expression  # the compiled expressions of the file, by their place in it
-        self._rules = {k.name: _compiled_rules(k, self._expression) for k in self.kinds.values()}
-        self._policies = {k.name: _compiled_policy(k, self._expression) for k in self.kinds.values()}
+        self._rules = {k.name: _compiled_rules(k, self._stepping(k.name)) for k in self.kinds.values()}
+        self._policies = {k.name: _compiled_policy(k, self._stepping(k.name)) for k in self.kinds.values()}
+        self._switch_expressions: dict[int, list] = {}  # per norm world: its switches, tabulated
         self._agent_kinds = [k for k in self.kinds.values() if k.spec.agent]
         self._action_names = {k.name: np.asarray(k.spec.actions) for k in self._agent_kinds}
         self._action_counts = {k.name: len(k.spec.actions) for k in self._agent_kinds}
@@ -152,7 +154,7 @@ class NormEnv(ParallelEnv):
         get = actions.get
         for layout in self._agent_kinds:
             names, n_actions = layout.agents, self._action_counts[layout.name]
-            codes = [int(get(agent, 0)) for agent in names]
+            codes = [get(agent, 0) for agent in names]
             if codes and (min(codes) < 0 or max(codes) >= n_actions):
                 agent, code = next((a, c) for a, c in zip(names, codes) if not 0 <= c < n_actions)
                 raise ValueError(f"{agent} action {code} is outside its action space (0..{n_actions - 1})")
@@ -229,13 +231,16 @@ class NormEnv(ParallelEnv):
             if probability is not None:  # drawn for every entity, so that the stream does not depend on `when`
                 drawn = self.np_random.random(n) < _probability(probability, scope, n)
                 mask = drawn if mask is None else mask & drawn
-            if mask is not None and not mask.any():
+            if mask is not None and not np.count_nonzero(mask):  # (far cheaper than .any() on a few rows)
                 continue
-            new = [(name, expr(scope, rows=n)) for name, expr in sets]
-            everywhere = mask is None or mask.all()
+            new = [(name, expr(scope, rows=n) if expr is not None else value) for name, expr, value in sets]
             for name, value in new:
                 old = fields[name]
-                fields[name] = (value if everywhere else np.where(mask, value, old)).astype(old.dtype, copy=False)
+                if mask is not None:
+                    value = _where(mask, value, old)
+                elif not isinstance(value, np.ndarray):  # a constant, everywhere
+                    value = np.full(n, value)
+                fields[name] = value.astype(old.dtype, copy=False)
             self._changed(layout.name)
 
     def scripted_action(self, agent: str) -> int:
@@ -255,7 +260,7 @@ class NormEnv(ParallelEnv):
                 holds &= rng.random(n) < _probability(probability, scope, n)
             pick = codes[rng.integers(len(codes), size=n)] if len(codes) > 1 else codes[0]
             chosen = np.where(holds, pick, chosen)
-            if (chosen >= 0).all():
+            if not np.count_nonzero(chosen < 0):
                 break
         return chosen
 
@@ -280,8 +285,11 @@ class NormEnv(ParallelEnv):
         """
         world = self.world if world is None else world
         if id(world) not in self._switches:
+            if id(world) not in self._switch_expressions:  # tables from this env's world: its scopes are evaluated
+                self._switch_expressions[id(world)] = [(block, kind, self.world.tabulated(on, kind), self.world.tabulated(off, kind))
+                                                       for block, kind, on, off in world.norm_switches]
             switches = []
-            for block, kind, activation, deactivation in world.norm_switches:
+            for block, kind, activation, deactivation in self._switch_expressions[id(world)]:
                 scope, rows = self.scope(kind), block.stop - block.start
                 on = np.asarray(activation(scope, rows=rows), bool).reshape(rows)
                 off = np.asarray(deactivation(scope, rows=rows), bool).reshape(rows)
@@ -296,8 +304,8 @@ class NormEnv(ParallelEnv):
             return scope
         if None not in self._scopes:
             x, y = self.robot_cell
-            base: dict[str, Any] = {"robot": {"x": x, "y": y, "at_goal": self._terminal[self.state_index]},
-                                    "t": self.t, "N": self._objects, "params": self._params}
+            base: dict[str, Any] = {"robot": {"x": x, "y": y, "at_goal": self._at_goal[self.state_index]},
+                                    "t": self.t, "N": self._objects, "params": self._params, CELL: self.state_index}
             for name, single in self._kind_forms:
                 fields = self.status.get(name)
                 if fields is not None:
@@ -315,6 +323,10 @@ class NormEnv(ParallelEnv):
                 scope["action"] = self._action_names[kind][taken]
             self._scopes[kind] = scope
         return scope
+
+    def _stepping(self, kind: str) -> ExpressionAt:
+        """The file's expressions at their places, as evaluated every step with ``self`` bound to ``kind``."""
+        return lambda *at: self.world.tabulated(self._expression(*at), kind)
 
     # --- rendering ----------------------------------------------------------
     def render(self):
@@ -400,6 +412,15 @@ def _status_space(layout: KindLayout) -> spaces.Box:
     return spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
 
 
+def _where(mask: np.ndarray, value: Any, old: np.ndarray) -> np.ndarray:
+    """``value`` where ``mask`` holds, else ``old`` (a constant bool as one logical operation)."""
+    if value is True:
+        return old | mask
+    if value is False:
+        return old & ~mask
+    return np.where(mask, value, old)
+
+
 def _probability(probability: CompiledExpression | float, scope: dict[str, Any], rows: int) -> Any:
     return probability(scope, rows=rows) if isinstance(probability, CompiledExpression) else probability
 
@@ -415,12 +436,15 @@ def _condition(line: Any, at: tuple, expression: ExpressionAt) -> tuple[Any, Any
     return when, probability
 
 
-def _compiled_rules(layout: KindLayout, expression: ExpressionAt) -> list[tuple[Any, Any, list[tuple[str, Any]]]]:
-    """Per rule: its condition (``_condition``) and its ``set`` expressions."""
+def _compiled_rules(layout: KindLayout, expression: ExpressionAt) -> list[tuple[Any, Any, list[tuple[str, Any, Any]]]]:
+    """Per rule: its condition (``_condition``) and per field it sets, (field, expression, None), or
+    (field, None, value) for a constant (``served: true`` is never evaluated)."""
     rules = []
     for index, rule in enumerate(layout.spec.rules):
         at = ("entities", layout.name, "rules", index)
-        rules.append((*_condition(rule, at, expression), [(name, expression(*at, "set", name)) for name in rule.set]))
+        sets = [(name, expression(*at, "set", name)) for name in rule.set]
+        sets = [(name, None, expr({})) if expr.vector.constant else (name, expr, None) for name, expr in sets]
+        rules.append((*_condition(rule, at, expression), sets))
     return rules
 
 

@@ -10,18 +10,22 @@ norm instance names its entity both ways: ``entity`` (that global row) and ``loc
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
 
 from normsim.ontology import CompiledExpression, Norm, NormSet, Scenario
 from normsim.ontology.entities import EntityKind
+from normsim.ontology.expressions import ROBOT_FIELDS
 from normsim.ontology.scenarios import ROBOT_MOVES
+from normsim.ontology.vector import compile_vector
 from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
 
 # Above this many cells x objects x actions a world would need gigabytes: refused before building.
 MAX_WORLD_SIZE = 20_000_000
+# A stepping scope's robot state index, by which ``World.tabulated`` expressions look up their fixed parts.
+CELL = "@cell"
 
 
 @dataclass(frozen=True)
@@ -33,7 +37,7 @@ class KindLayout:
     cells: np.ndarray  # [n, 2] int64, their (start) cells
     offset: int  # their first row in the world's entity numbering
 
-    @property
+    @cached_property
     def count(self) -> int:
         return len(self.cells)
 
@@ -184,6 +188,11 @@ class World:
             action_names=tuple(sc.actions),
         )
 
+    @cached_property
+    def goal(self) -> np.ndarray:
+        """[S] bool: the goal cells (``robot.at_goal``)."""
+        return self._goal_mask(self.mdp.n_states)
+
     def _goal_mask(self, n_states: int) -> np.ndarray:
         goal = np.zeros(n_states, bool)
         for gx, gy in self.scenario.domain.goal:
@@ -206,6 +215,42 @@ class World:
                 where = tuple(int(v) for v in cells[bad[0]])
                 raise expr.error(f"must give a boolean or a number in [0, 1], gave {values[bad[0]]:g} at robot cell {where}")
         return values
+
+    def fixed(self, kind: str) -> bool:
+        """Whether the kind's entities stay on their cells (no ``x``/``y`` status to move them, no behaviour)."""
+        spec = self.kinds[kind].spec
+        return not spec.behaviour and "x" not in spec.status and "y" not in spec.status
+
+    def tabulated(self, expr: CompiledExpression, kind: str | None) -> CompiledExpression:
+        """The expression for stepping, with ``self`` bound to all of ``kind``: each part that is fixed per
+        robot cell (it reads only the robot, ``N``, ``params`` and fixed entities' places) is read from a
+        table over all cells, computed here once, instead of being evaluated every step."""
+        if expr.vector is None or expr.types is None:
+            return expr
+        cells, goal = self.mdp.cells, self.goal
+        column = (slice(None), None) if kind is not None else slice(None)  # [S, 1] against [1, n] entities
+        names = {**self.static_scope(), "robot": {"x": cells[:, 0][column], "y": cells[:, 1][column], "at_goal": goal[column]}}
+        static = [("robot", f) for f in ROBOT_FIELDS] + [("N", None)] + [("params", p) for p in self.scenario.params]
+        shape: tuple[int, ...] = (len(cells),)
+        if kind is not None:
+            layout = self.kinds[kind]
+            me = {"index": np.arange(layout.count)[None]}
+            if self.fixed(kind):
+                x, y = layout.cells[:, 0][None], layout.cells[:, 1][None]
+                me.update(x=x, y=y, distance=np.hypot(x - names["robot"]["x"], y - names["robot"]["y"]))
+            names["self"], shape = me, (len(cells), layout.count)
+            static += [("self", f) for f in me]
+
+        def tabulate(run):
+            with np.errstate(all="ignore"):
+                table = np.broadcast_to(run(names, None), shape)
+            if table.ndim == 1:
+                values = table.tolist()
+                return lambda env, mask: values[env[CELL]]
+            table = np.ascontiguousarray(table)
+            return lambda env, mask: table[env[CELL]]
+
+        return replace(expr, vector=compile_vector(expr.source, expr.types, static, tabulate))
 
     def _reward_features(self, cells: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
         columns, names, entities = [], [], []
