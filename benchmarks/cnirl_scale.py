@@ -1,7 +1,7 @@
 """CNIRL seconds per iteration on the shipped worlds, today's full batch beside minibatches.
 
     python benchmarks/cnirl_scale.py [--scenarios cocktail_party marathon] [--objects 1 2 5 10 20 50]
-        [--demos 200] [--iterations 15] [--warmup 5] [--batch-size 4096] [--demos-dir DIR]
+        [--demos 200] [--iterations 15] [--warmup 5] [--batch-size 1024] [--demos-dir DIR]
 
 Per scenario and number of objects: ``make_world``, 200 expert demonstrations
 (``rollout(record=True)``, seed 0; ``--demos-dir`` caches them as .npz), and two learners
@@ -175,7 +175,7 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=200)
     parser.add_argument("--iterations", type=int, default=15)
     parser.add_argument("--warmup", type=int, default=5)
-    parser.add_argument("--batch-size", type=int, default=4096)
+    parser.add_argument("--batch-size", type=int, default=1024)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--demos-dir", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=RESULTS / "cnirl_scale.json")

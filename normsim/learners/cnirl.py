@@ -39,8 +39,9 @@ Cost (no Python loop over states, actions, reward functions or steps in ``train_
   iteration, uniformly with replacement from the learner's generator, where the merged rows
   outnumber it. The batch likelihood costs O(B (K + F)) instead of O(U (K + F)) with U the
   rows, which grow with N as episodes get longer (party: 1,880 rows at 5 guests, 30,038 at
-  50; at 50 guests 3.4x faster per iteration, benchmarks/results/cnirl_scale.json). Its
-  gradient is unbiased (the objective is linear in the steps' weights); planning is unchanged.
+  50; with B = 1024, 6.5x faster per iteration at 50 guests and linear in the norm instances,
+  benchmarks/results/cnirl_scale.json). Its gradient is unbiased (the objective is linear in
+  the steps' weights); planning is unchanged.
 * ``vi_tol`` and ``adjoint_tol`` (both 1e-6) are the two solves' relative tolerances
   (``planning``'s test). Looser ones save iterations (1e-5 / 1e-4: ~15% of the time at
   five guests) at a small cost in agreement between runs (~3 digits of the likelihood).
