@@ -139,7 +139,7 @@ def ratios(rows: list[dict]) -> dict:
     return out
 
 
-def plot(rows: list[dict], path: Path) -> None:
+def plot(rows: list[dict], path: Path, batch_size: int) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -151,7 +151,7 @@ def plot(rows: list[dict], path: Path) -> None:
             pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
                          if r["scenario"] == scenario and r["learner"] == learner)
             if pts:
-                ax.loglog(*zip(*pts), style, label=f"{learner} (today's)" if learner == "baseline" else learner)
+                ax.loglog(*zip(*pts), style, label="full batch (today's)" if learner == "baseline" else f"batch_size={batch_size}")
         pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
                      if r["scenario"] == scenario and r["learner"] == "minibatch")
         if pts:
@@ -201,7 +201,7 @@ def main() -> None:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(args.out, json.dumps(result, indent=2) + "\n")
-    plot(measured, args.out.with_suffix(".png"))
+    plot(measured, args.out.with_suffix(".png"), args.batch_size)
     print(json.dumps(result["ratios"], indent=2))
 
 
