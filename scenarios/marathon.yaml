@@ -124,7 +124,7 @@ reward_features:
   - name: at_goal
     value: robot.at_goal
   - name: progress
-    value: double(robot.y) / 39.0
+    value: double(robot.y) / double(grid.height - 1)   # 0 at the start, 1 at the end of the track
   - name: near_location
     for_each: supply_location
     value: >-

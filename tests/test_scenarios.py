@@ -114,6 +114,23 @@ def test_the_ward_expert_meets_the_bar():
     assert result.metrics["help_rate"] >= 0.9 and result.metrics["avoid_failure_rate"] <= 0.05
 
 
+def test_a_longer_track_is_a_setting_away():
+    """Expressions read the grid's size (``grid.height``): a 120-unit marathon needs no edit of the file."""
+    world = make_world("marathon", objects=15, horizon=200, **{"grid.height": 120, "domain.goal": [[0, 119], [1, 119], [2, 119]]})
+    progress = world.mdp.features[:, list(world.mdp.feature_names).index("progress")]
+    assert progress.min() == 0.0 and progress.max() == 1.0
+    result = rollout(world, episodes=3, seed=0)
+    assert result.lengths.max() > 110 and result.norms["supply_runner"]["fulfilled"] > 0
+    assert make_world("marathon").mdp.features[:, 1].max() == 1.0  # the shipped track: y / 39 as before
+
+
+def test_grid_is_a_reserved_name(tmp_path):
+    text = (ROOT / "scenarios" / "hospital_ward.yaml").read_text().replace("  patient:", "  grid:", 1)
+    path = tmp_path / "ward.yaml"
+    path.write_text(text.replace("../norms/", str(ROOT / "norms") + "/"))
+    assert "'grid' is a built-in name of expressions" in _problem(path)
+
+
 def _problem(path: Path) -> str:
     with pytest.raises(NormsimError) as caught:
         make_world(str(path))

@@ -22,9 +22,10 @@ from normsim.ontology.yamlio import Pos
 FieldTypes = Mapping[str, type]
 
 ROBOT_FIELDS: FieldTypes = {"x": int, "y": int, "at_goal": bool}
+GRID_FIELDS: FieldTypes = {"width": int, "height": int}
 SELF_FIELDS: FieldTypes = {"x": int, "y": int, "index": int, "distance": float}
 STATIC_SELF_FIELDS = ("x", "y", "index")
-STATIC_NAMES = ("robot", "self", "params", "N")
+STATIC_NAMES = ("robot", "self", "params", "N", "grid")
 
 _CEL_TYPE = {bool: "bool", int: "int", float: "double", str: "string"}
 _VECTOR_TYPE = {bool: vector.BOOL, int: vector.INT, float: vector.DOUBLE, str: vector.STRING}
@@ -50,7 +51,8 @@ class Vocabulary:
 
     def names(self, kind: str | None, static: bool) -> dict[str, FieldTypes | type]:
         """Every name an expression may use, with its fields (or its type); lists excluded."""
-        available: dict[str, FieldTypes | type] = {"robot": ROBOT_FIELDS, "t": int, "N": int, **self.globals}
+        available: dict[str, FieldTypes | type] = {"robot": ROBOT_FIELDS, "t": int, "N": int, "grid": GRID_FIELDS,
+                                                   **self.globals}
         if kind is not None:
             available["self"] = {**SELF_FIELDS, **self.entity_fields.get(kind, {})}
         if static:

@@ -21,7 +21,7 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 OVERRIDE = "<override>"
 BEHAVIOURS = "normsim.behaviours"  # entry-point group of Python behaviours of human kinds
 _FEATURE_RESULTS = (bool, int, float)
-_RESERVED = ("robot", "self", "t", "N", "params", "action")
+_RESERVED = ("robot", "self", "t", "N", "params", "action", "grid")
 
 # The robot's moves by action name: (dx, dy). A lane is an x column, forward is +y.
 ROBOT_MOVES: dict[str, tuple[int, int]] = {

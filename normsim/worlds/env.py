@@ -60,6 +60,7 @@ class NormEnv(ParallelEnv):
         self._next = mdp.next_state.tolist()
         self._terminal = mdp.terminal.tolist()
         self._params = dict(world.scenario.params)
+        self._grid = world.static_scope()["grid"]
         self._expression = world.scenario.expression  # the compiled expressions of the file, by their place in it
         self._rules = {k.name: _compiled_rules(k, self._stepping(k.name)) for k in self.kinds.values()}
         self._policies = {k.name: _compiled_policy(k, self._stepping(k.name)) for k in self.kinds.values()}
@@ -305,7 +306,8 @@ class NormEnv(ParallelEnv):
         if None not in self._scopes:
             x, y = self.robot_cell
             base: dict[str, Any] = {"robot": {"x": x, "y": y, "at_goal": self._at_goal[self.state_index]},
-                                    "t": self.t, "N": self._objects, "params": self._params, CELL: self.state_index}
+                                    "t": self.t, "N": self._objects, "params": self._params, "grid": self._grid,
+                                    CELL: self.state_index}
             for name, single in self._kind_forms:
                 fields = self.status.get(name)
                 if fields is not None:

@@ -17,7 +17,7 @@ import numpy as np
 
 from normsim.ontology import CompiledExpression, Norm, NormSet, Scenario
 from normsim.ontology.entities import EntityKind
-from normsim.ontology.expressions import ROBOT_FIELDS
+from normsim.ontology.expressions import GRID_FIELDS, ROBOT_FIELDS
 from normsim.ontology.scenarios import ROBOT_MOVES
 from normsim.ontology.vector import compile_vector
 from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
@@ -141,9 +141,9 @@ class World:
         return count
 
     def static_scope(self) -> dict:
-        """The names every expression may read before anything moves: ``params`` and ``N``."""
+        """The names every expression may read before anything moves: ``params``, ``N`` and ``grid``."""
         sc = self.scenario
-        return {"params": dict(sc.params), "N": sc.objects}
+        return {"params": dict(sc.params), "N": sc.objects, "grid": {"width": sc.grid.width, "height": sc.grid.height}}
 
     def _check_size(self) -> None:
         sc = self.scenario
@@ -230,7 +230,8 @@ class World:
         cells, goal = self.mdp.cells, self.goal
         column = (slice(None), None) if kind is not None else slice(None)  # [S, 1] against [1, n] entities
         names = {**self.static_scope(), "robot": {"x": cells[:, 0][column], "y": cells[:, 1][column], "at_goal": goal[column]}}
-        static = [("robot", f) for f in ROBOT_FIELDS] + [("N", None)] + [("params", p) for p in self.scenario.params]
+        static = [("robot", f) for f in ROBOT_FIELDS] + [("grid", f) for f in GRID_FIELDS] + [("N", None)] + [
+            ("params", p) for p in self.scenario.params]
         shape: tuple[int, ...] = (len(cells),)
         if kind is not None:
             layout = self.kinds[kind]
