@@ -609,6 +609,7 @@ def _hoisted(scope: _Scope, *parts: _Code) -> tuple[_Code, ...]:
 def _tabulated(code: _Code, scope: _Scope) -> _Code:
     if code.reads:  # a bare read: a lookup would cost as much
         return code
+    # reads: the lookup returns a row of the table, so a whole expression's value is copied, as for a bare read
     return _Code(code.type, scope.tabulate(code.run), raises=False, reads=True)  # type: ignore[misc]
 
 

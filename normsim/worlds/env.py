@@ -155,7 +155,7 @@ class NormEnv(ParallelEnv):
         get = actions.get
         for layout in self._agent_kinds:
             names, n_actions = layout.agents, self._action_counts[layout.name]
-            codes = [get(agent, 0) for agent in names]
+            codes = [int(get(agent, 0)) for agent in names]
             if codes and (min(codes) < 0 or max(codes) >= n_actions):
                 agent, code = next((a, c) for a, c in zip(names, codes) if not 0 <= c < n_actions)
                 raise ValueError(f"{agent} action {code} is outside its action space (0..{n_actions - 1})")

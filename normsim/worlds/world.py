@@ -216,42 +216,50 @@ class World:
                 raise expr.error(f"must give a boolean or a number in [0, 1], gave {values[bad[0]]:g} at robot cell {where}")
         return values
 
-    def fixed(self, kind: str) -> bool:
-        """Whether the kind's entities stay on their cells (no ``x``/``y`` status to move them, no behaviour)."""
-        spec = self.kinds[kind].spec
-        return not spec.behaviour and "x" not in spec.status and "y" not in spec.status
-
     def tabulated(self, expr: CompiledExpression, kind: str | None) -> CompiledExpression:
         """The expression for stepping, with ``self`` bound to all of ``kind``: each part that is fixed per
-        robot cell (it reads only the robot, ``N``, ``params`` and fixed entities' places) is read from a
-        table over all cells, computed here once, instead of being evaluated every step."""
+        robot cell (it reads only the robot, ``grid``, ``N``, ``params`` and the places of entities that do
+        not move) is read from a table over all cells, computed once per world and shared by its envs."""
         if expr.vector is None or expr.types is None:
             return expr
+        key = (id(expr), kind)
+        held = self._tabulated.get(key)
+        if held is None or held[0] is not expr:  # (the expression is held, so its id is never reused for another)
+            names, static, shape = self._cell_tables(kind)
+
+            def tabulate(run):
+                with np.errstate(all="ignore"):
+                    table = np.broadcast_to(run(names, None), shape)
+                if table.ndim == 1:
+                    values = table.tolist()
+                    return lambda env, mask: values[env[CELL]]
+                table = np.ascontiguousarray(table)
+                return lambda env, mask: table[env[CELL]]
+
+            held = self._tabulated[key] = (expr, replace(expr, vector=compile_vector(expr.source, expr.types, static, tabulate)))
+        return held[1]
+
+    @cached_property
+    def _tabulated(self) -> dict[tuple[int, str | None], tuple[CompiledExpression, CompiledExpression]]:
+        return {}
+
+    def _cell_tables(self, kind: str | None) -> tuple[dict, list[tuple[str, str | None]], tuple[int, ...]]:
+        """What ``tabulated`` evaluates fixed parts on: the static names over all robot cells (x entities of
+        ``kind``), which of them are static, and the tables' shape."""
         cells, goal = self.mdp.cells, self.goal
         column = (slice(None), None) if kind is not None else slice(None)  # [S, 1] against [1, n] entities
         names = {**self.static_scope(), "robot": {"x": cells[:, 0][column], "y": cells[:, 1][column], "at_goal": goal[column]}}
         static = [("robot", f) for f in ROBOT_FIELDS] + [("grid", f) for f in GRID_FIELDS] + [("N", None)] + [
             ("params", p) for p in self.scenario.params]
-        shape: tuple[int, ...] = (len(cells),)
-        if kind is not None:
-            layout = self.kinds[kind]
-            me = {"index": np.arange(layout.count)[None]}
-            if self.fixed(kind):
-                x, y = layout.cells[:, 0][None], layout.cells[:, 1][None]
-                me.update(x=x, y=y, distance=np.hypot(x - names["robot"]["x"], y - names["robot"]["y"]))
-            names["self"], shape = me, (len(cells), layout.count)
-            static += [("self", f) for f in me]
-
-        def tabulate(run):
-            with np.errstate(all="ignore"):
-                table = np.broadcast_to(run(names, None), shape)
-            if table.ndim == 1:
-                values = table.tolist()
-                return lambda env, mask: values[env[CELL]]
-            table = np.ascontiguousarray(table)
-            return lambda env, mask: table[env[CELL]]
-
-        return replace(expr, vector=compile_vector(expr.source, expr.types, static, tabulate))
+        if kind is None:
+            return names, static, (len(cells),)
+        layout = self.kinds[kind]
+        me = {"index": np.arange(layout.count)[None]}
+        if not layout.spec.moves:  # (a behaviour writes only declared fields: without x/y it cannot move them)
+            x, y = layout.cells[:, 0][None], layout.cells[:, 1][None]
+            me.update(x=x, y=y, distance=np.hypot(x - names["robot"]["x"], y - names["robot"]["y"]))
+        names["self"] = me
+        return names, static + [("self", f) for f in me], (len(cells), layout.count)
 
     def _reward_features(self, cells: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
         columns, names, entities = [], [], []
