@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from normsim.cliargs import count
 from normsim.evaluation.rollout import LearnerPolicy, rollout
 from normsim.files import write_atomic
 from normsim.training import TrainConfig, evaluate_policy, train
@@ -70,7 +71,7 @@ def main() -> None:
     parser.add_argument("--results", default=str(Path(__file__).parent / "results" / "cnirl_compliance.json"))
     parser.add_argument("--cases", nargs="+", metavar="SCENARIO:N",
                         help="run only these cases and replace their rows in --results (the others are kept)")
-    parser.add_argument("--batch-size", type=int, default=None, help="CNIRL's batch_size (default: the full batch)")
+    parser.add_argument("--batch-size", type=count(1), default=None, help="CNIRL's batch_size (default: the full batch)")
     parser.add_argument("--structured", nargs="+", default=["true", "false"], choices=["true", "false"])
     args = parser.parse_args()
     torch.set_num_threads(1)

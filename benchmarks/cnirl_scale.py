@@ -36,6 +36,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 
 import normsim.planning as planning
+from normsim.cliargs import count
 from normsim.demos import Demonstrations, load_demonstrations, save_demonstrations
 from normsim.evaluation.rollout import rollout
 from normsim.files import write_atomic
@@ -175,7 +176,7 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=200)
     parser.add_argument("--iterations", type=int, default=15)
     parser.add_argument("--warmup", type=int, default=5)
-    parser.add_argument("--batch-size", type=int, default=1024)
+    parser.add_argument("--batch-size", type=count(1), default=1024)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--demos-dir", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=RESULTS / "cnirl_scale.json")

@@ -58,6 +58,8 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=5)
     parser.add_argument("--steps", type=int, default=1000)
     args = parser.parse_args()
+    if not (args.baseline / "normsim" / "__init__.py").is_file():
+        parser.error(f"--baseline {args.baseline}: not a checkout of normsim (no normsim/__init__.py)")
     if shutil.which("valgrind") is None:
         sys.exit("valgrind is not installed (apt-get install valgrind)")
     counts = {name: per_step(code, args.scenario, args.objects, args.steps)

@@ -58,6 +58,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    if not (args.baseline / "normsim" / "__init__.py").is_file():
+        parser.error(f"--baseline {args.baseline}: not a checkout of normsim (no normsim/__init__.py)")
     codes = {"this": HERE.parent, "baseline": args.baseline.resolve()}
     rows: dict[str, dict[str, list[float]]] = {name: {"party_steps_per_s": [], "marathon_steps_per_s": [], "party_demos_s": []}
                                                for name in codes}
