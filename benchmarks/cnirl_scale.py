@@ -10,7 +10,9 @@ side by side in this one process, stepped in turn so that a shared machine slows
 * ``baseline``: today's CNIRL (``benchmarks/baseline_cnirl.py``, a verbatim copy of
   normsim/learners/cnirl.py before minibatches): the full batch every iteration;
 * ``minibatch``: ``normsim.learners.cnirl.CNIRL(batch_size=B)``: B demonstration steps drawn
-  per iteration (the full batch where the merged rows are fewer than B).
+  per iteration (the full batch where the merged rows are fewer than B);
+* ``per_entity``: the same with ``activation="per_entity", structured=True`` (the settings
+  README advises for large rooms: one activation network per kind, shared by its entities).
 
 Reported per learner: the median seconds of ``train_step`` after ``--warmup`` steps, the
 demonstration rows (merged (state, context) pairs; per iteration B for minibatches), and the
@@ -44,6 +46,7 @@ from normsim.learners.cnirl import CNIRL
 from normsim.worlds import make_world
 
 RESULTS = ROOT / "benchmarks" / "results"
+LEARNERS = ("baseline", "minibatch", "per_entity")
 
 
 def baseline_class() -> type:
@@ -91,7 +94,9 @@ def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split,
     world = make_world(scenario, objects=objects)
     demos = demonstrations(scenario, objects, args.demos, args.demos_dir)
     learners = {"baseline": Baseline(world.problem(), seed=0),
-                "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size)}
+                "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size),
+                "per_entity": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="per_entity",
+                                    structured=True)}
     for learner in learners.values():
         learner.setup(demos)
         split.watch(learner)
@@ -129,7 +134,7 @@ def ratios(rows: list[dict]) -> dict:
     out: dict[str, Any] = {}
     table = {(r["scenario"], r["learner"], r["objects"]): r["seconds_per_iteration"] for r in rows}
     for scenario in sorted({r["scenario"] for r in rows}):
-        for learner in ("baseline", "minibatch"):
+        for learner in LEARNERS:
             base = table.get((scenario, learner, 5))
             if base:
                 out[f"{scenario}/{learner}/t(N)/t(5)"] = {str(n): table[(s, l, n)] / base for (s, l, n) in table
@@ -148,11 +153,13 @@ def plot(rows: list[dict], path: Path, batch_size: int) -> None:
     scenarios = sorted({r["scenario"] for r in rows})
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4.2), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios):
-        for learner, style in (("baseline", "o--"), ("minibatch", "s-")):
+        labels = {"baseline": "full batch (today's)", "minibatch": f"batch_size={batch_size}",
+                  "per_entity": f"batch_size={batch_size}, per_entity"}
+        for learner, style in zip(LEARNERS, ("o--", "s-", "^-")):
             pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
                          if r["scenario"] == scenario and r["learner"] == learner)
             if pts:
-                ax.loglog(*zip(*pts), style, label="full batch (today's)" if learner == "baseline" else f"batch_size={batch_size}")
+                ax.loglog(*zip(*pts), style, label=labels[learner])
         pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
                      if r["scenario"] == scenario and r["learner"] == "minibatch")
         if pts:

@@ -99,30 +99,6 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     return 0
 
 
-def _hyperparameters(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
-    pairs = []
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise NormsimError(f"expected NAME=VALUE, got {item[:120]!r}", field="--hp")
-        pairs.append((key.strip(), _hp_value(key.strip(), value)))
-    return tuple(pairs)
-
-
-def _hp_value(key: str, text: str) -> Any:
-    """One ``--hp`` value as YAML, through the same safe loader (and limits) as every YAML file."""
-    from normsim.ontology.yamlio import parse_yaml
-
-    try:
-        value = parse_yaml(text, file="<--hp>", empty_ok=True).data
-    except NormsimError as error:
-        raise NormsimError(f"{key}: not a YAML value ({error.message})", field="--hp") from None
-    if isinstance(value, str):  # YAML 1.1 reads 1e-3 and nan as text; a number is meant
-        try:
-            return float(value)
-        except ValueError:
-            pass
-    return value
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -138,7 +114,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     check_provenance(demos, world, source=args.demos, force=args.force)
     config = TrainConfig(learner=args.learner, iterations=args.iterations, seed=args.seed, eval_every=args.eval_every,
                          eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
-                         hyperparameters=_hyperparameters(args.hp))
+                         hyperparameters=cliargs.hyperparameters(args.hp))
     try:
         learner = train(world, demos, args.out, config, resume=args.resume, force=args.force,
                         if_exists="overwrite" if args.overwrite else "refuse")
@@ -253,7 +229,7 @@ def _sweep_options(args: argparse.Namespace):
 def _learner_hyperparameters(items: list[str] | None) -> dict[str, dict[str, Any]]:
     """``--hp LEARNER.NAME=VALUE`` for a sweep: each learner its own hyperparameters."""
     out: dict[str, dict[str, Any]] = {}
-    for key, value in _hyperparameters(items):
+    for key, value in cliargs.hyperparameters(items):
         learner, dot, name = key.partition(".")
         if not dot or not learner or not name:
             raise NormsimError(f"expected LEARNER.NAME=VALUE, got {key!r}", field="--hp")

@@ -121,3 +121,30 @@ def print_meanings(world) -> None:
 def objects(world) -> str:
     """``2 guests``, ``5 supply_locations, 1 runner``."""
     return ", ".join(k.describe() for k in world.kinds.values())
+
+
+def hyperparameters(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
+    """``--hp NAME=VALUE`` items as (name, value) pairs, each value read as YAML."""
+    pairs = []
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise NormsimError(f"expected NAME=VALUE, got {item[:120]!r}", field="--hp")
+        pairs.append((key.strip(), hp_value(key.strip(), value)))
+    return tuple(pairs)
+
+
+def hp_value(key: str, text: str) -> Any:
+    """One ``--hp`` value as YAML, through the same safe loader (and limits) as every YAML file."""
+    from normsim.ontology.yamlio import parse_yaml
+
+    try:
+        value = parse_yaml(text, file="<--hp>", empty_ok=True).data
+    except NormsimError as error:
+        raise NormsimError(f"{key}: not a YAML value ({error.message})", field="--hp") from None
+    if isinstance(value, str):  # YAML 1.1 reads 1e-3 and nan as text; a number is meant
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    return value

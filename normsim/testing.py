@@ -24,7 +24,7 @@ import torch
 
 from normsim.demos import Demonstrations
 from normsim.planning import DeterministicTransitions, boltzmann_policy, mixed_q, soft_value_iteration
-from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
+from normsim.worlds.tabular import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
 
 MOVES = np.array([(1, 0), (-1, 0), (0, 1), (0, -1), (0, 0)], dtype=np.int64)
 ACTION_NAMES = ("right", "left", "up", "down", "stay")
@@ -151,7 +151,8 @@ def make_synthetic(
         RewardSpec(f"{norm}[{i}]", norm_id=norm, entity=i, modality="obligation" if norm == "help" else "prohibition")
         for norm in norms for i in range(n_guests)
     )
-    problem = LearningProblem(mdp, rewards, beta, n_guests, 2 * n_guests, activation_features)
+    problem = LearningProblem(mdp, rewards, beta, n_guests, 2 * n_guests, activation_features,
+                              activation_blocks=(ActivationBlock(0, 0, n_guests, 2),))
     R = torch.as_tensor(theta @ mdp.features.T)
     q = soft_value_iteration(R, DeterministicTransitions(mdp.next_state), mdp.valid, gamma, beta, tol=1e-10, max_iter=5000)
     truth = Synthetic(problem, None, theta, guests, tuple(norms), q.contiguous().numpy())  # type: ignore[arg-type]

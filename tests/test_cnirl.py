@@ -1,6 +1,8 @@
 """CNIRL: exact gradients, learning the generating model, determinism, resume, the registry."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -26,7 +28,9 @@ def parameters(learner: CNIRL) -> list[torch.Tensor]:
     return [learner.theta, *learner.alpha.parameters()]
 
 
-def finite_difference(f, p: torch.Tensor, indices: list[int], eps: float = 1e-6) -> np.ndarray:
+# eps 1e-5: the solves converge to ~1e-14, so the differences carry ~1e-9 of noise, under the 1e-5 bar
+# on gradients of ~1e-3 (1e-6 gave ~1e-8).
+def finite_difference(f, p: torch.Tensor, indices: list[int], eps: float = 1e-5) -> np.ndarray:
     out = []
     flat = p.data.view(-1)
     for i in indices:
@@ -59,8 +63,9 @@ def check_gradient(learner: CNIRL, objective, per_layer: int = 8) -> float:
     return worst
 
 
-def test_loglik_gradient_matches_finite_differences(small) -> None:
-    learner = CNIRL(small.problem, seed=1, dtype="float64", theta_init=0.5)
+@pytest.mark.parametrize("activation", ["joint", "per_entity"])
+def test_loglik_gradient_matches_finite_differences(small, activation) -> None:
+    learner = CNIRL(small.problem, seed=1, dtype="float64", theta_init=0.5, activation=activation)
     learner.setup(small.demos)
     for _ in range(3):  # off the initial point, so every term is active
         learner.train_step()
@@ -110,9 +115,10 @@ def kl_to_truth(learner: CNIRL, truth, states, contexts) -> float:
     return float((p_true[mask] * (np.log(p_true[mask]) - np.log(p[mask]))).sum() / len(states))
 
 
-def test_learns_the_generating_model(party) -> None:
+@pytest.mark.parametrize("activation", ["joint", "per_entity"])
+def test_learns_the_generating_model(party, activation) -> None:
     held_out = make_synthetic(size=6, n_guests=2, n_episodes=60, max_steps=25, seed=99).demos
-    learner = CNIRL(party.problem, seed=0)
+    learner = CNIRL(party.problem, seed=0, activation=activation)
     learner.setup(party.demos)
     kl0 = kl_to_truth(learner, party, held_out.states, held_out.contexts)
     logs = [learner.train_step()["log_likelihood"] for _ in range(120)]
@@ -141,20 +147,21 @@ def test_same_seed_same_parameters(small) -> None:
     assert not all(torch.equal(x, y) for x, y in zip(a, c))
 
 
-def test_exact_resume_and_reading_does_not_disturb_training(small) -> None:
+@pytest.mark.parametrize("activation", ["joint", "per_entity"])
+def test_exact_resume_and_reading_does_not_disturb_training(small, activation) -> None:
     d = small.demos
-    straight = CNIRL(small.problem, seed=6)
+    straight = CNIRL(small.problem, seed=6, activation=activation)
     straight.setup(d)
     for _ in range(6):
         straight.train_step()
 
-    first = CNIRL(small.problem, seed=6)
+    first = CNIRL(small.problem, seed=6, activation=activation)
     first.setup(d)
     for _ in range(3):
         first.train_step()
         first.action_probabilities(d.states, d.contexts)  # evaluation between steps changes nothing
     state = first.state_dict()
-    second = CNIRL(small.problem, seed=123)  # the seed comes back from the state
+    second = CNIRL(small.problem, seed=123, activation=activation)  # the seed comes back from the state
     second.setup(d)
     second.load_state_dict(state)
     assert second.iteration == 3
@@ -231,14 +238,15 @@ def step_onto(truth, guest: int) -> tuple[np.ndarray, np.ndarray]:
     return states[keep], actions[keep]
 
 
-def test_learns_a_prohibition_and_switches_it_by_context() -> None:
+@pytest.mark.parametrize("settings", [{}, {"activation": "per_entity", "structured": True}], ids=["joint", "per_entity"])
+def test_learns_a_prohibition_and_switches_it_by_context(settings) -> None:
     """Help a wanting guest, keep off one who does not: the same step is taken or refused by
     context. Where the generating policy switches (next to a guest, on the way to the goal),
     the learned one must switch with it, in both directions, so that a context-blind model
     or a fixed mixture of the rewards cannot pass."""
     truth = make_synthetic(size=6, n_guests=2, n_episodes=200, max_steps=25, norms=("help", "avoid"), seed=0)
     held_out = make_synthetic(size=6, n_guests=2, n_episodes=60, max_steps=25, norms=("help", "avoid"), seed=99).demos
-    learner = CNIRL(truth.problem, seed=0)
+    learner = CNIRL(truth.problem, seed=0, **settings)
     learner.setup(truth.demos)
     kl0 = kl_to_truth(learner, truth, held_out.states, held_out.contexts)
     for _ in range(300):
@@ -320,3 +328,51 @@ def test_checkpoint_from_before_minibatches_loads(small):
     assert fresh.iteration == 1
     with pytest.raises(ValueError, match="batch_size"):
         CNIRL(small.problem, seed=0, batch_size=8).load_state_dict(state)
+    del state["hyperparameters"]["activation"]  # from before the activation choice: the joint network
+    fresh.load_state_dict(state)
+    with pytest.raises(ValueError, match="activation"):
+        CNIRL(small.problem, seed=0, activation="per_entity").load_state_dict(state)
+
+
+def _swap_entities(inputs_T: torch.Tensor, block, i: int, j: int) -> torch.Tensor:
+    rows = torch.arange(inputs_T.shape[0])
+    a, b = block.column + i * block.width, block.column + j * block.width
+    rows[a:a + block.width], rows[b:b + block.width] = torch.arange(b, b + block.width), torch.arange(a, a + block.width)
+    return inputs_T[rows]
+
+
+@pytest.mark.parametrize("activation", ["joint", "per_entity"])
+def test_per_entity_scores_follow_their_entity(activation) -> None:
+    """per_entity: swapping two guests' columns swaps their instances' scores and leaves every other score
+    as it was (one function per kind, shared by its entities). The joint network does not (the check can fail)."""
+    party = make_synthetic(size=5, n_guests=3, n_episodes=20, max_steps=15, norms=("help", "avoid"), seed=1)
+    learner = CNIRL(party.problem, seed=2, activation=activation)
+    learner.setup(party.demos)
+    for _ in range(3):
+        learner.train_step()
+    inputs_T = learner._demos["inputs_T"][:, :50]
+    swapped = _swap_entities(inputs_T, party.problem.activation_blocks[0], 0, 1)
+    with torch.no_grad():
+        before, after = learner._activation_T(inputs_T), learner._activation_T(swapped)
+    rewards = party.problem.rewards
+    where = {(r.norm_id, r.entity): k for k, r in enumerate(rewards)}
+    order = [where[(r.norm_id, {0: 1, 1: 0}.get(r.entity, r.entity))] for r in rewards]
+    assert torch.allclose(after, before[order], atol=1e-12) == (activation == "per_entity")
+
+
+def test_per_entity_needs_a_layout_and_a_known_name(small) -> None:
+    with pytest.raises(ValueError, match="activation must be one of"):
+        CNIRL(small.problem, activation="attention")
+    bare = dataclasses.replace(small.problem, activation_blocks=())
+    with pytest.raises(ValueError, match="activation_blocks"):
+        CNIRL(bare, activation="per_entity")
+
+
+def test_per_entity_scales_each_field_alike_for_every_entity(small) -> None:
+    learner = CNIRL(small.problem, seed=0, activation="per_entity")
+    learner.setup(small.demos)
+    mean, std = learner._input_mean.view(-1, 2), learner._input_std.view(-1, 2)  # [guest, field]
+    assert torch.equal(mean[0], mean[1]) and torch.equal(std[0], std[1])
+    joint = CNIRL(small.problem, seed=0)
+    joint.setup(small.demos)
+    assert not torch.equal(joint._input_mean.view(-1, 2)[0], joint._input_mean.view(-1, 2)[1])

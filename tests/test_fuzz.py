@@ -517,8 +517,9 @@ def mutate_text(data, text: str) -> str | bytes:
             "delete line", "duplicate line", "swap lines", "move line", "indent", "dedent",
             "delete char", "insert char", "replace char", "swap chars", "truncate", "tag", "value type",
         ]), label="op")
-        i = data.draw(st.integers(0, max(len(lines) - 1, 0)), label="line")
-        line = lines[i] if lines else ""
+        lines = lines or [""]  # an earlier edit may have emptied the text
+        i = data.draw(st.integers(0, len(lines) - 1), label="line")
+        line = lines[i]
         if op == "delete line" and lines:
             del lines[i]
         elif op == "duplicate line":

@@ -52,11 +52,11 @@ def test_a_killed_sweep_resumes_with_only_the_missing_jobs(tmp_path):
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     jobs = out / "jobs"
     deadline = time.time() + 120
-    while time.time() < deadline and len(list(jobs.glob("*.json"))) < 2 and process.poll() is None:
+    while time.time() < deadline and len(list(jobs.glob("[!.]*.json"))) < 2 and process.poll() is None:
         time.sleep(0.05)
     process.send_signal(signal.SIGKILL)
     process.wait()
-    kept = {p.name: p.read_bytes() for p in jobs.glob("*.json")}
+    kept = {p.name: p.read_bytes() for p in jobs.glob("[!.]*.json")}  # not a temp file the kill left
     assert 2 <= len(kept) < 6, "the sweep was to be killed part-way"
     assert all(json.loads(data)["result"]["curve"]["help_rate"] for data in kept.values())  # whole files only
 

@@ -43,7 +43,8 @@ class ResultStore:
         return self.folder / f"{job.id}{suffix}"
 
     def saved(self) -> list[Path]:
-        return sorted(p for p in self.folder.glob("*.json") if not p.name.endswith(".failed.json")) \
+        # "[!.]": not the hidden temp file of a write that a kill cut short (write_atomic's)
+        return sorted(p for p in self.folder.glob("[!.]*.json") if not p.name.endswith(".failed.json")) \
             if self.folder.is_dir() else []
 
     def load(self, job: Job) -> dict[str, Any] | None:

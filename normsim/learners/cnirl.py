@@ -8,6 +8,10 @@ Model
   ``x = problem.activation_features(s, c)`` standardised by the demonstrations' mean and
   std; hidden layers 16-20-10 with tanh (smooth, so the finite-difference check is exact
   and nothing dies; the inputs are standardised, so tanh does not saturate at the start).
+  ``activation`` (``normsim.learners.activation``): ``"joint"`` (default, the paper's) is one
+  MLP over all of x; ``"per_entity"`` scores each instance with a network shared by the
+  entities of its kind, from its entity's columns and a summary of the room (fixed size
+  whatever N; it reads which norm and entity each function belongs to, like ``structured``).
 * Policy ``p(a | s, c) ∝ exp(beta * Qbar(s, a | c))``, ``Qbar = sum_k phi_a(s, c)_k Q*_k(s, a)``
   where ``Q*_k`` is the log-mean-exp soft value iteration of ``R_k`` (``normsim.planning``):
   one batched solve over ``[K+1, S, A]`` per iteration, warm-started from the last one,
@@ -55,6 +59,7 @@ import torch
 from torch import Tensor
 
 from normsim.demos import Demonstrations
+from normsim.learners.activation import ACTIVATIONS, NONLINEARITIES, EntityActivation, mlp, mlp_T, tied_moments
 from normsim.learners.base import Learner, demonstration_arrays
 from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
 from normsim.ontology.norms import modality_sign
@@ -62,7 +67,6 @@ from normsim.planning import DeterministicTransitions, SolveRecord, masked_logit
 from normsim.worlds.tabular import LearningProblem
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
-_NONLINEARITIES = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
 STATE_FORMAT = "normsim.cnirl"
 STATE_VERSION = 1
 
@@ -115,11 +119,14 @@ class CNIRL(Learner):
         extrapolate: bool = True,
         structured: bool = False,
         batch_size: int | None = None,
+        activation: str = "joint",
     ) -> None:
         if dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
-        if nonlinearity not in _NONLINEARITIES:
-            raise ValueError(f"nonlinearity must be one of {sorted(_NONLINEARITIES)}, got {nonlinearity!r}")
+        if nonlinearity not in NONLINEARITIES:
+            raise ValueError(f"nonlinearity must be one of {sorted(NONLINEARITIES)}, got {nonlinearity!r}")
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {list(ACTIVATIONS)}, got {activation!r}")
         hidden = tuple(int(h) for h in hidden)
         if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1):
             raise ValueError(f"batch_size must be a positive integer or None (full batch), got {batch_size!r}")
@@ -127,8 +134,8 @@ class CNIRL(Learner):
         super().__init__(problem, seed=seed, lr_theta=lr_theta, lr_alpha=lr_alpha, l2=l2, hidden=hidden,
                          nonlinearity=nonlinearity, theta_init=theta_init, dtype=dtype, vi_tol=vi_tol,
                          adjoint_tol=adjoint_tol, vi_max_iter=vi_max_iter, anderson=anderson, extrapolate=extrapolate,
-                         structured=structured, batch_size=batch_size)
-        self.batch_size = batch_size
+                         structured=structured, batch_size=batch_size, activation=activation)
+        self.batch_size, self.activation = batch_size, activation
         self.dtype = _DTYPES[dtype]
         self.l2, self.vi_tol, self.adjoint_tol, self.vi_max_iter = float(l2), float(vi_tol), float(adjoint_tol), int(vi_max_iter)
         self.anderson, self.extrapolate = int(anderson), bool(extrapolate)
@@ -144,7 +151,10 @@ class CNIRL(Learner):
         self._theta_mask = torch.as_tensor(mask, dtype=self.dtype)
         noise = theta_init * torch.randn(self.n_rewards, mdp.n_features, generator=self._generator, dtype=self.dtype)
         self.theta = torch.nn.Parameter((noise + torch.as_tensor(prior, dtype=self.dtype)) * self._theta_mask)
-        self.alpha = self._build_network(problem.activation_size, hidden, _NONLINEARITIES[nonlinearity])
+        self.alpha: torch.nn.Module = (
+            mlp((problem.activation_size, *hidden, self.n_rewards), nonlinearity, self.dtype, self._generator)
+            if activation == "joint" else
+            EntityActivation(problem.rewards, problem.activation_blocks, hidden, nonlinearity, self.dtype, self._generator))
         self._optimizer = torch.optim.Adam([
             {"params": [self.theta], "lr": float(lr_theta)},
             {"params": list(self.alpha.parameters()), "lr": float(lr_alpha)},
@@ -159,25 +169,8 @@ class CNIRL(Learner):
         self._eval_cache: tuple[int, Tensor] | None = None  # (iteration, Q) for action_probabilities
         self._demos: dict[str, Tensor] | None = None
 
-    # --- construction ---------------------------------------------------------------------
-
-    def _build_network(self, n_in: int, hidden: tuple[int, ...], act: type[torch.nn.Module]) -> torch.nn.Sequential:
-        """The activation MLP, initialised from this learner's generator (PyTorch's default ranges)."""
-        sizes = (n_in, *hidden, self.n_rewards)
-        layers: list[torch.nn.Module] = []
-        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-            lin = torch.nn.Linear(a, b, dtype=self.dtype)
-            bound = 1.0 / np.sqrt(a) if a else 0.0
-            with torch.no_grad():
-                lin.weight.uniform_(-bound, bound, generator=self._generator)
-                lin.bias.uniform_(-bound, bound, generator=self._generator)
-            layers.append(lin)
-            if i < len(sizes) - 2:
-                layers.append(act())
-        return torch.nn.Sequential(*layers)
-
     def _weight_matrices(self) -> list[Tensor]:
-        return [m.weight for m in self.alpha if isinstance(m, torch.nn.Linear)]
+        return [m.weight for m in self.alpha.modules() if isinstance(m, torch.nn.Linear)]
 
     # --- data -----------------------------------------------------------------------------
 
@@ -187,8 +180,10 @@ class CNIRL(Learner):
         contexts = np.asarray(demos.contexts, dtype=np.float32).reshape(len(states), -1)
         x = self._features(states, contexts)
         if not self._normaliser_fitted:  # a loaded state_dict keeps its own normaliser
-            self._input_mean = x.mean(0)
-            std = x.std(0, unbiased=False)
+            if self.activation == "per_entity":  # one scale per field, shared by the entities of a kind
+                self._input_mean, std = tied_moments(x, self.problem.activation_blocks)
+            else:
+                self._input_mean, std = x.mean(0), x.std(0, unbiased=False)
             self._input_std = torch.where(std > 1e-6, std, torch.ones_like(std))  # a constant input stays as it is
             self._normaliser_fitted = True
         # Steps that share (state, context) share their likelihood terms: keep each pair once,
@@ -225,10 +220,8 @@ class CNIRL(Learner):
 
     def _activation_T(self, inputs_T: Tensor) -> Tensor:
         """``[K+1, B]`` activation weights from standardised ``[F, B]`` inputs (steps last, see mixed_q_T)."""
-        h = inputs_T
-        for layer in self.alpha:
-            h = torch.addmm(layer.bias.unsqueeze(1), layer.weight, h) if isinstance(layer, torch.nn.Linear) else layer(h)
-        return torch.softmax(h, dim=0)
+        logits = mlp_T(self.alpha, inputs_T) if self.activation == "joint" else self.alpha(inputs_T)
+        return torch.softmax(logits, dim=0)
 
     def _solve(self, record: SolveRecord, init: Tensor | None, adjoint_init: Tensor | None, tol: float | None = None) -> Tensor:
         return soft_value_iteration(self.reward_tensor(), self._transitions, self._valid, self.gamma, self.beta,
@@ -358,8 +351,8 @@ class CNIRL(Learner):
     def load_state_dict(self, state: dict) -> None:
         if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
             raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r}, version={state.get('version')!r})")
-        # Checkpoints from before minibatches trained on the full batch: batch_size None.
-        check_hyperparameters({"batch_size": None, **state["hyperparameters"]}, self.hyperparameters)
+        # Checkpoints from before minibatches and activation choices: the full batch, the joint network.
+        check_hyperparameters({"batch_size": None, "activation": "joint", **state["hyperparameters"]}, self.hyperparameters)
         if tuple(state["theta"].shape) != tuple(self.theta.shape):
             raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit this problem's {tuple(self.theta.shape)}")
         check_optimizer_state(self._optimizer, state["optimizer"])  # before anything is changed

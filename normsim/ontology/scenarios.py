@@ -245,7 +245,7 @@ def find_scenario(name_or_path: str | os.PathLike[str]) -> Path:
         return given
     if given.suffix or len(given.parts) != 1:
         raise OntologyError("no such scenario file", file=str(given))
-    roots = (Path.cwd(), REPO_ROOT)
+    roots = tuple(dict.fromkeys(root.resolve() for root in (Path.cwd(), REPO_ROOT)))  # once each, run from the repository too
     for root in roots:
         candidate = root / "scenarios" / f"{given}.yaml"
         if candidate.is_file():

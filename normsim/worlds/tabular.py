@@ -57,6 +57,20 @@ ActivationFeatures = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
+class ActivationBlock:
+    """Columns of the activation input that describe the entities of one kind, ``width`` per entity.
+
+    Columns ``column + i * width`` .. ``+ width`` are entity ``entity + i``'s (``i < count``), in the
+    same index space as ``RewardSpec.entity``; every entity of the block has the same fields in the same order.
+    """
+
+    column: int
+    entity: int
+    count: int
+    width: int
+
+
+@dataclass(frozen=True)
 class LearningProblem:
     """Everything a learner needs from a world, and nothing of its simulation."""
 
@@ -69,6 +83,7 @@ class LearningProblem:
     feature_entities: tuple[int | None, ...] = ()  # per phi column: the entity it belongs to, or None if shared
     entity_reached: np.ndarray | None = None  # [N, S] bool: the robot reaches entity i's target in state s
     context_names: tuple[str, ...] = ()  # per entity, its context columns (C = N * len)
+    activation_blocks: tuple[ActivationBlock, ...] = ()  # which activation columns describe which entity
 
     @property
     def n_rewards(self) -> int:

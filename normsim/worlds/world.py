@@ -20,7 +20,7 @@ from normsim.ontology.entities import EntityKind
 from normsim.ontology.expressions import GRID_FIELDS, ROBOT_FIELDS
 from normsim.ontology.scenarios import ROBOT_MOVES
 from normsim.ontology.vector import compile_vector
-from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
+from normsim.worlds.tabular import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
 
 # Above this many cells x objects x actions a world would need gigabytes: refused before building.
 MAX_WORLD_SIZE = 20_000_000
@@ -442,6 +442,16 @@ class World:
         probe = self.activation_features(np.zeros(1, np.int64), np.zeros((1, self.context_size), np.float32))
         return probe.shape[1]
 
+    @cached_property
+    def activation_blocks(self) -> tuple[ActivationBlock, ...]:
+        """Per context kind, which columns of ``activation_features`` describe which entity."""
+        blocks, column = [], 0
+        for k in self.context_kinds:
+            width = len(k.spec.context_fields) + 1 + len(k.spec.activation_inputs)  # statuses, distance, inputs
+            blocks.append(ActivationBlock(column, k.offset, k.count, width))
+            column += k.count * width
+        return tuple(blocks)
+
     def problem(self) -> LearningProblem:
         return LearningProblem(
             mdp=self.mdp,
@@ -453,6 +463,7 @@ class World:
             feature_entities=self._feature_entities,
             entity_reached=self.entity_reached,
             context_names=self.context_names,
+            activation_blocks=self.activation_blocks,
         )
 
     @property
