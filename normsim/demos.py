@@ -103,7 +103,7 @@ def _check_archive(path: Path) -> None:
     try:
         with zipfile.ZipFile(path) as archive:
             members = archive.infolist()
-    except (zipfile.BadZipFile, OSError, ValueError) as error:
+    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as error:  # the last: a corrupt "zip version"
         raise DemonstrationsError(f"not a readable .npz archive ({type(error).__name__})", file=str(path)) from None
     if len(members) > MAX_MEMBERS:
         raise DemonstrationsError(f"{len(members)} members, more than the {MAX_MEMBERS} allowed", file=str(path))

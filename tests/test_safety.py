@@ -242,6 +242,18 @@ def test_11_a_zip_bomb_is_refused_from_the_zip_directory(party, tmp_path):
     assert "unpacks to" in message and "more than the 268435456 allowed" in message
 
 
+def test_11_an_archive_naming_an_unknown_zip_version_is_one_line(party, tmp_path):
+    """A flipped bit in the zip directory's "version needed" makes zipfile raise NotImplementedError
+    (found by tests/test_fuzz.py); it is a bad archive like any other."""
+    corrupt = tmp_path / "corrupt.npz"
+    data = bytearray(Path(party["d5"]).read_bytes())
+    directory = data.find(b"PK\x01\x02")
+    data[directory + 6] = 109  # version 10.9
+    corrupt.write_bytes(bytes(data))
+    message = refused("train", party["scenario"], "--demos", corrupt, "--iterations", 1, "--out", tmp_path / "m")
+    assert "not a readable .npz archive (NotImplementedError)" in message
+
+
 def test_11_worlds_too_big_and_unbounded_files_are_refused_before_work(party, tmp_path):
     start = time.perf_counter()
     assert "cells x" in refused("demos", party["scenario"], "--set", "grid.width=1000000", "--out", tmp_path / "d.npz")
