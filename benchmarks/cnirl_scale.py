@@ -41,7 +41,8 @@ import normsim.planning as planning
 from normsim.cliargs import count
 from normsim.demos import Demonstrations, load_demonstrations, save_demonstrations
 from normsim.evaluation.rollout import rollout
-from normsim.files import write_atomic
+from normsim.errors import NormsimError
+from normsim.files import FileRefused, check_output_file, check_output_folder, write_atomic
 from normsim.learners.cnirl import CNIRL
 from normsim.worlds import make_world
 
@@ -176,18 +177,34 @@ def plot(rows: list[dict], path: Path, batch_size: int) -> None:
     fig.savefig(path, dpi=110)
 
 
+def refuse_bad_output(parser: argparse.ArgumentParser, flag: str, path: Path, check: Callable[[Path], Path]) -> None:
+    try:
+        check(path)
+    except FileRefused as error:
+        parser.error(f"{flag} {path}: {error}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="+", default=["cocktail_party", "marathon"])
-    parser.add_argument("--objects", type=int, nargs="+", default=[1, 2, 5, 10, 20, 50])
-    parser.add_argument("--demos", type=int, default=200)
-    parser.add_argument("--iterations", type=int, default=15)
-    parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument("--objects", type=count(1), nargs="+", default=[1, 2, 5, 10, 20, 50])
+    parser.add_argument("--demos", type=count(1), default=200)
+    parser.add_argument("--iterations", type=count(1), default=15)
+    parser.add_argument("--warmup", type=count(0), default=5)
     parser.add_argument("--batch-size", type=count(1), default=1024)
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--threads", type=count(1), default=1)
     parser.add_argument("--demos-dir", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=RESULTS / "cnirl_scale.json")
     args = parser.parse_args()
+    try:  # bad scenarios and output paths are refused before any work
+        for scenario in args.scenarios:
+            make_world(scenario, objects=1)
+    except NormsimError as error:
+        parser.error(str(error))
+    refuse_bad_output(parser, "--out", args.out, check_output_file)
+    refuse_bad_output(parser, "--out", args.out.with_suffix(".png"), check_output_file)  # (--out is a file: it has a name)
+    if args.demos_dir is not None:
+        refuse_bad_output(parser, "--demos-dir", args.demos_dir, check_output_folder)
     torch.set_num_threads(args.threads)
     split, Baseline = Split(), baseline_class()
     rows = []
@@ -195,12 +212,14 @@ def main() -> None:
         for objects in args.objects:
             try:
                 rows += measure(scenario, objects, args, split, Baseline)
-            except Exception as error:  # a size the world refuses (e.g. more locations than cells) is reported, not fatal
+            except NormsimError as error:  # a size the world refuses (e.g. more locations than cells) is reported, not fatal
                 rows.append({"scenario": scenario, "objects": objects, "error": f"{type(error).__name__}: {error}"})
                 print(json.dumps(rows[-1]), flush=True)
     measured = [r for r in rows if "error" not in r]
+    if not measured:
+        parser.exit(2, f"{parser.prog}: error: no size could be measured ({rows[0]['error'] if rows else 'none given'})\n")
     result = {
-        "command": "python " + " ".join([Path(sys.argv[0]).as_posix().split("/work/wt15/")[-1], *sys.argv[1:]]),
+        "command": "python " + " ".join(["benchmarks/cnirl_scale.py", *sys.argv[1:]]),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "machine": {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
                     "threads": args.threads},

@@ -99,8 +99,6 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     return 0
 
 
-
-
 def cmd_train(args: argparse.Namespace) -> int:
     from normsim.demos import load_demonstrations
     from normsim.training import TrainConfig, TrainingInterrupted, check_demonstrations, check_provenance, train

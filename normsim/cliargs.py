@@ -130,11 +130,11 @@ def hyperparameters(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
         key, sep, value = item.partition("=")
         if not sep:
             raise NormsimError(f"expected NAME=VALUE, got {item[:120]!r}", field="--hp")
-        pairs.append((key.strip(), hp_value(key.strip(), value)))
+        pairs.append((key.strip(), _hp_value(key.strip(), value)))
     return tuple(pairs)
 
 
-def hp_value(key: str, text: str) -> Any:
+def _hp_value(key: str, text: str) -> Any:
     """One ``--hp`` value as YAML, through the same safe loader (and limits) as every YAML file."""
     from normsim.ontology.yamlio import parse_yaml
 

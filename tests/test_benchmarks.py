@@ -1,5 +1,6 @@
 """benchmarks/cnirl_compliance.py: bad arguments are refused before any work, and runs of other settings
-merge into one results file instead of replacing each other."""
+merge into one results file instead of replacing each other; benchmarks/cnirl_scale.py refuses bad input
+before any work too."""
 from __future__ import annotations
 
 import importlib.util
@@ -8,19 +9,23 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "cnirl_compliance.py"
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
-@pytest.fixture(scope="module")
-def benchmark():
-    spec = importlib.util.spec_from_file_location("cnirl_compliance", SCRIPT)
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)  # type: ignore[union-attr]
     return module
 
 
+@pytest.fixture(scope="module")
+def benchmark():
+    return load("cnirl_compliance")
+
+
 def run(benchmark, monkeypatch, *args: str) -> int:
-    monkeypatch.setattr("sys.argv", [str(SCRIPT), *args])
+    monkeypatch.setattr("sys.argv", [benchmark.__file__, *args])
     try:
         benchmark.main()
     except SystemExit as exit:
@@ -53,3 +58,31 @@ def test_runs_of_other_settings_merge(benchmark, monkeypatch, tmp_path) -> None:
     rows = json.loads(results.read_text())["rows"]
     assert sorted((r["activation"], r["seed"]) for r in rows) == [("joint", 0), ("joint", 1), ("per_entity", 0)]
     assert all(r["command"].startswith("python benchmarks/cnirl_compliance.py") for r in rows)
+
+
+def test_output_paths_are_checked_before_work(benchmark, monkeypatch, capsys, tmp_path) -> None:
+    """A folder or a file of something else at --results is refused before any training and left as it was;
+    a --results in a folder that does not exist yet is made (relative to where the command runs)."""
+    common = ["--cases", "cocktail_party:1", "--seeds", "0", "--iterations", "2", "--demos", "2", "--episodes", "2",
+              "--structured", "true", "--out", str(tmp_path / "runs")]
+    other = tmp_path / "notes.json"
+    other.write_text('{"mine": 1}')
+    for results, needle in ((tmp_path, "is a folder"), (other, "not a results file")):
+        assert run(benchmark, monkeypatch, *common, "--results", str(results)) == 2
+        assert needle in capsys.readouterr().err.strip().splitlines()[-1]
+    assert other.read_text() == '{"mine": 1}' and not (tmp_path / "runs").exists()
+    monkeypatch.chdir(tmp_path)
+    assert run(benchmark, monkeypatch, *common, "--results", "new/folder/r.json") == 0
+    assert len(json.loads((tmp_path / "new/folder/r.json").read_text())["rows"]) == 1
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--objects", "0"], "must be an integer >= 1"),
+    (["--scenarios", "no_such_world"], "no scenario 'no_such_world'"),
+    (["--out", "."], "--out .: is a folder"),
+    (["--demos-dir", __file__], "is a file; a folder is expected"),
+    (["--scenarios", "cocktail_party", "--objects", "100000"], "no size could be measured"),
+])
+def test_scale_benchmark_refuses_bad_input(monkeypatch, capsys, args, message) -> None:
+    assert run(load("cnirl_scale"), monkeypatch, *args) == 2
+    assert message in capsys.readouterr().err.strip().splitlines()[-1]

@@ -224,3 +224,27 @@ def test_a_python_world_is_named_by_engine(tmp_path, monkeypatch):
     missing = ward_copy(tmp_path, lambda text: text.replace("name: hospital_ward\n", "name: hospital_ward\nengine: nowhere\n"))
     with pytest.raises(NormsimError, match="no world 'nowhere' in the entry-point group normsim.worlds"):
         worlds.make_world(str(missing))
+
+
+@pytest.mark.parametrize("scenario", ["cocktail_party", "marathon", "hospital_ward"])
+def test_activation_blocks_name_the_columns_each_entity_moves(scenario):
+    """The blocks tile the activation input, and an entity's context moves only its own block's columns
+    (what the per_entity network relies on)."""
+    world = make_world(scenario, objects=3)
+    blocks, columns = world.activation_blocks, 0
+    for block in blocks:
+        assert block.column == columns
+        columns += block.count * block.width
+    assert columns == world.activation_size
+    rng = np.random.default_rng(0)
+    states = rng.integers(world.mdp.n_states, size=20)
+    contexts = np.zeros((20, world.context_size), np.float32)
+    base = world.activation_features(states, contexts)
+    for j, name in enumerate(world.context_columns):
+        kind, entity = name.split("[")[0], int(name.split("[")[1].split("]")[0])
+        block = next(b for b in blocks if b.entity == world.kinds[kind].offset)
+        changed = contexts.copy()
+        changed[:, j] = 1.0
+        moved = np.flatnonzero((world.activation_features(states, changed) != base).any(0))
+        own = block.column + entity * block.width
+        assert moved.size and set(moved) <= set(range(own, own + block.width)), (name, moved)
