@@ -108,7 +108,8 @@ def check_error(error: NormsimError) -> None:
             assert problem.line >= 1 and (problem.col is None or problem.col >= 1), line
             path = Path(problem.file)
             if path.is_file():
-                n_lines = path.read_bytes().count(b"\n") + 1
+                # YAML's line breaks (a lone \r too, as most editors show it), as the loader numbers lines
+                n_lines = len(re.findall("\r\n|[\r\n\x85\u2028\u2029]", path.read_bytes().decode("utf-8", "replace"))) + 1
                 assert problem.line <= n_lines, f"line {problem.line} of a {n_lines}-line file: {line!r}"
 
 
