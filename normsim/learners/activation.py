@@ -12,8 +12,8 @@
   (``LearningProblem.activation_blocks``): structure the baselines are not given. Pair it with
   CNIRL's ``structured=True`` (function k then rewards only its own entity's features, the one
   whose columns score it); without it, the K + 1 interchangeable rewards can settle on other
-  entities than the ones that score them (help 0.57-0.74 over 3 seeds at 20 guests, against
-  0.70-0.72 with it: README, "CNIRL at scale").
+  entities than the ones that score them (party, 20 guests, 3 seeds: help 0.54-0.73 without it,
+  0.70-0.73 with it; README, "Compliance at scale").
 """
 from __future__ import annotations
 
