@@ -1,4 +1,5 @@
-# Today's CNIRL (normsim/learners/cnirl.py at e491a13), kept verbatim as the baseline of benchmarks/cnirl_scale.py.
+# Today's CNIRL (normsim/learners/cnirl.py at e491a13), kept verbatim as the baseline of benchmarks/cnirl_scale.py;
+# only its planning import changed: today's planning module, copied beside it (baseline_planning.py).
 """CNIRL: context-sensitive norm inverse reinforcement learning (the paper's method, IV).
 
 Model
@@ -42,6 +43,9 @@ Cost (no Python loop over states, actions, reward functions or steps in ``train_
 """
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -52,8 +56,24 @@ from normsim.demos import Demonstrations
 from normsim.learners.base import Learner, demonstration_arrays
 from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
 from normsim.ontology.norms import modality_sign
-from normsim.planning import DeterministicTransitions, SolveRecord, masked_logits, mixed_q_T, soft_value_iteration, step_index
 from normsim.worlds.tabular import LearningProblem
+
+
+def _baseline_planning():
+    """Today's planning module, loaded once from its copy beside this file."""
+    name = "baseline_planning"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("baseline_planning.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return sys.modules[name]
+
+
+_planning = _baseline_planning()
+DeterministicTransitions, SolveRecord, soft_value_iteration = (
+    _planning.DeterministicTransitions, _planning.SolveRecord, _planning.soft_value_iteration)
+masked_logits, mixed_q_T, step_index = _planning.masked_logits, _planning.mixed_q_T, _planning.step_index
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 _NONLINEARITIES = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}

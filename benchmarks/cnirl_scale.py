@@ -4,11 +4,14 @@
         [--demos 200] [--iterations 15] [--warmup 5] [--batch-size 1024] [--demos-dir DIR]
 
 Per scenario and number of objects: ``make_world``, 200 expert demonstrations
-(``rollout(record=True)``, seed 0; ``--demos-dir`` caches them as .npz), and two learners
-side by side in this one process, stepped in turn so that a shared machine slows both alike:
+(``rollout(record=True)``, seed 0; ``--demos-dir`` caches them as .npz), and four learners
+side by side in this one process, stepped in turn so that a shared machine slows all alike:
 
 * ``baseline``: today's CNIRL (``benchmarks/baseline_cnirl.py``, a verbatim copy of
-  normsim/learners/cnirl.py before minibatches): the full batch every iteration;
+  normsim/learners/cnirl.py before minibatches, on its own copy of today's planning module,
+  ``baseline_planning.py``): the full batch every iteration;
+* ``full_batch``: ``normsim.learners.cnirl.CNIRL()`` with its defaults, the same settings on
+  today's code (the speed-up of the iteration itself);
 * ``minibatch``: ``normsim.learners.cnirl.CNIRL(batch_size=B)``: B demonstration steps drawn
   per iteration (the full batch where the merged rows are fewer than B);
 * ``per_entity``: the same with ``activation="per_entity", structured=True`` (the settings
@@ -47,7 +50,7 @@ from normsim.learners.cnirl import CNIRL
 from normsim.worlds import make_world
 
 RESULTS = ROOT / "benchmarks" / "results"
-LEARNERS = ("baseline", "minibatch", "per_entity")
+LEARNERS = ("baseline", "full_batch", "minibatch", "per_entity")
 
 
 def baseline_class() -> type:
@@ -72,10 +75,11 @@ def demonstrations(scenario: str, objects: int, n_demos: int, cache: Path | None
 class Split:
     """Seconds spent in the planning functions and the activation network while it is the active clock."""
 
-    def __init__(self) -> None:
+    def __init__(self, *modules: Any) -> None:
         self.active: dict[str, float] | None = None
-        for name in ("_soft_forward", "_soft_adjoint"):
-            setattr(planning, name, self._timed(getattr(planning, name), "planning"))
+        for module in modules:  # normsim.planning, and the baseline's copy of it
+            for name in ("_soft_forward", "_soft_adjoint"):
+                setattr(module, name, self._timed(getattr(module, name), "planning"))
 
     def _timed(self, f: Callable, key: str) -> Callable:
         def timed(*args: Any, **kwargs: Any) -> Any:
@@ -95,6 +99,7 @@ def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split,
     world = make_world(scenario, objects=objects)
     demos = demonstrations(scenario, objects, args.demos, args.demos_dir)
     learners = {"baseline": Baseline(world.problem(), seed=0),
+                "full_batch": CNIRL(world.problem(), seed=0),
                 "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size),
                 "per_entity": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="per_entity",
                                     structured=True)}
@@ -131,7 +136,7 @@ def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split,
 
 
 def ratios(rows: list[dict]) -> dict:
-    """t(N) / t(5) per scenario and learner, and baseline / minibatch per size (the speed-up)."""
+    """t(N) / t(5) per scenario and learner, and baseline / learner per size (the speed-ups)."""
     out: dict[str, Any] = {}
     table = {(r["scenario"], r["learner"], r["objects"]): r["seconds_per_iteration"] for r in rows}
     for scenario in sorted({r["scenario"] for r in rows}):
@@ -140,9 +145,10 @@ def ratios(rows: list[dict]) -> dict:
             if base:
                 out[f"{scenario}/{learner}/t(N)/t(5)"] = {str(n): table[(s, l, n)] / base for (s, l, n) in table
                                                           if s == scenario and l == learner}
-        out[f"{scenario}/speedup(baseline/minibatch)"] = {
-            str(n): table[(s, "baseline", n)] / table[(s, "minibatch", n)]
-            for (s, l, n) in table if s == scenario and l == "minibatch" and (s, "baseline", n) in table}
+        for learner in LEARNERS[1:]:
+            out[f"{scenario}/speedup(baseline/{learner})"] = {
+                str(n): table[(s, "baseline", n)] / table[(s, learner, n)]
+                for (s, l, n) in table if s == scenario and l == learner and (s, "baseline", n) in table}
     return out
 
 
@@ -154,9 +160,9 @@ def plot(rows: list[dict], path: Path, batch_size: int) -> None:
     scenarios = sorted({r["scenario"] for r in rows})
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4.2), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios):
-        labels = {"baseline": "full batch (today's)", "minibatch": f"batch_size={batch_size}",
+        labels = {"baseline": "full batch (today's)", "full_batch": "full batch", "minibatch": f"batch_size={batch_size}",
                   "per_entity": f"batch_size={batch_size}, per_entity"}
-        for learner, style in zip(LEARNERS, ("o--", "s-", "^-")):
+        for learner, style in zip(LEARNERS, ("o--", "x-", "s-", "^-")):
             pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
                          if r["scenario"] == scenario and r["learner"] == learner)
             if pts:
@@ -206,7 +212,8 @@ def main() -> None:
     if args.demos_dir is not None:
         refuse_bad_output(parser, "--demos-dir", args.demos_dir, check_output_folder)
     torch.set_num_threads(args.threads)
-    split, Baseline = Split(), baseline_class()
+    Baseline = baseline_class()
+    split = Split(planning, sys.modules["baseline_planning"])  # registered by baseline_cnirl.py
     rows = []
     for scenario in args.scenarios:
         for objects in args.objects:

@@ -264,6 +264,28 @@ def test_newton_gives_the_same_q_and_gradient_as_sweeps(beta: float, scale: floa
             assert rec_n.sweeps <= 2 and rec_n.adjoint_sweeps <= 2
 
 
+def test_band_lu_solves_both_ways_and_never_pivots() -> None:
+    """The Newton solver factors the transpose of I - gamma Pi P, diagonally dominant by columns:
+    its LU needs no row swaps (so no fill past the band), and solves A x = r and A^T y = r."""
+    from normsim.planning import _band_system
+
+    rng = np.random.default_rng(5)
+    ns, valid = grid_world()
+    trans = DeterministicTransitions(ns)
+    system = _band_system(trans)
+    K, S, A = 3, trans.n_states, trans.n_actions
+    gpi = 0.95 * torch.softmax(torch.tensor(3 * rng.normal(size=(K, A, S))), dim=1)  # [K, A, S], gamma * pi
+    dense = torch.eye(S, dtype=torch.float64).repeat(K, 1, 1)
+    for a in range(A):  # A[k, s, next(s, a)] -= gamma pi(a | s)
+        dense[:, torch.arange(S), torch.as_tensor(ns[:, a])] -= gpi[:, a, :]
+    factor = system.factor(gpi)
+    assert np.array_equal(factor[1], np.arange(K * S))  # no row ever swapped
+    r = torch.tensor(rng.normal(size=(K, S)))
+    x, y = system.solve(factor, r), system.solve(factor, r, transpose=True)
+    torch.testing.assert_close(torch.einsum("kst,kt->ks", dense, x), r, rtol=0, atol=1e-12)
+    torch.testing.assert_close(torch.einsum("kts,kt->ks", dense, y), r, rtol=0, atol=1e-12)
+
+
 def test_warm_start_gives_the_same_answer_in_fewer_iterations() -> None:
     ns, valid = DeterministicTransitions(np.random.default_rng(9).integers(0, 40, (40, 5))), np.ones((40, 5), bool)
     R = torch.tensor(np.random.default_rng(10).normal(size=(4, 40)))
