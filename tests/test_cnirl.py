@@ -376,3 +376,24 @@ def test_per_entity_scales_each_field_alike_for_every_entity(small) -> None:
     joint = CNIRL(small.problem, seed=0)
     joint.setup(small.demos)
     assert not torch.equal(joint._input_mean.view(-1, 2)[0], joint._input_mean.view(-1, 2)[1])
+
+
+def test_structured_weights_keep_their_norms_sign():
+    """With ``structured``, a norm's own-entity weights keep its modality's sign (+ obligation,
+    - prohibition) however hard the steps push: the sign is what names the function."""
+    from normsim.evaluation.rollout import rollout
+    from normsim.worlds import make_world
+
+    world = make_world("cocktail_party", objects=2)
+    demos = rollout(world, episodes=10, seed=0, record=True).demos
+    learner = CNIRL(world.problem(), seed=0, structured=True, lr_theta=5.0)
+    learner.setup(demos)
+    sign = learner._theta_sign
+    assert int((sign > 0).sum()) == 2 and int((sign < 0).sum()) == 2  # serve_guest[0, 1] +, do_not_disturb[0, 1] -
+    clipped = torch.zeros_like(sign, dtype=torch.bool)
+    for _ in range(5):
+        learner.train_step()
+        theta = learner.theta.detach()
+        assert bool((theta * sign >= 0).all())
+        clipped |= (sign != 0) & (theta == 0)
+    assert bool(clipped.any())  # (lr 5: Adam steps ~5 per weight, and some did try to cross zero)

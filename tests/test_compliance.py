@@ -27,3 +27,6 @@ def test_cnirl_matches_the_expert_on_held_out_episodes(scenario, objects, settin
     result = evaluate_policy(world, LearnerPolicy(learner, world), episodes=200, seed=1)
     assert result["help_rate"] >= 0.95 * result["expert_help_rate"], result
     assert result["avoid_failure_rate"] <= result["expert_avoid_failure_rate"] + 0.05, result
+    if dict(settings).get("structured"):  # each function is its label's norm: serve_guest[k] pays at guest k,
+        signed = learner._theta_sign != 0  # do_not_disturb[k] costs there (seed 0 swapped them before signs were kept)
+        assert bool((learner.theta.detach() * learner._theta_sign)[signed].gt(0).all()), learner.theta

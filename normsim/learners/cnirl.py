@@ -17,10 +17,12 @@ Model
   one batched solve over ``[K+1, S, A]`` per iteration, warm-started from the last one,
   never a solve over states x contexts -- the linear-in-norms cost of the paper.
 * ``structured`` (default False): with True, each reward function may use only the shared
-  features and its own entity's, and starts with the sign of its norm's modality, read from
-  the norm file (``reward_structure``) -- information the baselines do not get. Off by
-  default: over 3 seeds (benchmarks/results/cnirl_compliance.json) it left avoid failure at
-  0.039 against the expert's 0.002 at 5 guests (0.006 without it), help unchanged.
+  features and its own entity's, whose weights keep the sign of its norm's modality (+
+  obligation, - prohibition: they start there and every step clips them back to it), read
+  from the norm file (``reward_structure``) -- information the baselines do not get. The
+  sign is what names a function: without it, the two norms of a kind could trade roles
+  (party 5 guests, 300 iterations, seed 0: every ``serve_guest[k]`` learnt to keep off guest
+  k), and the reward maps carried each other's labels.
 * Maximum likelihood: mean per-step log-likelihood over every demonstration step, plus
   ``l2 * sum ||W||^2`` over the network's weight matrices (not biases, not theta); Adam
   with separate learning rates for theta and the network. Gradients are autograd's, with
@@ -149,8 +151,10 @@ class CNIRL(Learner):
         self._generator = torch.Generator().manual_seed(self.seed)
         mask, prior = reward_structure(problem) if structured else (np.ones((self.n_rewards, mdp.n_features)), 0.0)
         self._theta_mask = torch.as_tensor(mask, dtype=self.dtype)
+        self._theta_sign = torch.as_tensor(np.sign(prior), dtype=self.dtype)  # [K+1, D]: +1, -1, or 0 (free)
         noise = theta_init * torch.randn(self.n_rewards, mdp.n_features, generator=self._generator, dtype=self.dtype)
         self.theta = torch.nn.Parameter((noise + torch.as_tensor(prior, dtype=self.dtype)) * self._theta_mask)
+        self._keep_signs()
         self.alpha: torch.nn.Module = (
             mlp((problem.activation_size, *hidden, self.n_rewards), nonlinearity, self.dtype, self._generator)
             if activation == "joint" else
@@ -272,6 +276,11 @@ class CNIRL(Learner):
         n_steps = self._require_demos()["step_rows"].shape[0]
         return torch.randint(n_steps, (int(self.batch_size or n_steps),), generator=self._generator)
 
+    def _keep_signs(self) -> None:
+        """Clip the weights that ``structured`` signs back to their modality's sign (a projected step)."""
+        with torch.no_grad():
+            self.theta.masked_fill_(self._theta_sign * self.theta < 0, 0.0)
+
     def penalty(self) -> Tensor:
         return self.l2 * sum(w.pow(2).sum() for w in self._weight_matrices())
 
@@ -281,6 +290,7 @@ class CNIRL(Learner):
         loss = self.penalty() - log_likelihood
         loss.backward()
         self._optimizer.step()
+        self._keep_signs()
         self.iteration += 1
         rec = self._record
         return {
