@@ -181,6 +181,7 @@ def plot(rows: list[dict], path: Path, batch_size: int) -> None:
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def refuse_bad_output(parser: argparse.ArgumentParser, flag: str, path: Path, check: Callable[[Path], Path]) -> None:

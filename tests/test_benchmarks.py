@@ -86,3 +86,24 @@ def test_output_paths_are_checked_before_work(benchmark, monkeypatch, capsys, tm
 def test_scale_benchmark_refuses_bad_input(monkeypatch, capsys, args, message) -> None:
     assert run(load("cnirl_scale"), monkeypatch, *args) == 2
     assert message in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_scale_benchmark_times_todays_learner_on_todays_planning(monkeypatch, tmp_path) -> None:
+    """The baseline runs on its own copy of today's planning (so that it does not speed up with
+    normsim.planning), and its planning time is measured as the new learners' is."""
+    out = tmp_path / "scale.json"
+    assert run(load("cnirl_scale"), monkeypatch, "--scenarios", "cocktail_party", "--objects", "1", "--demos", "3",
+               "--iterations", "2", "--warmup", "1", "--out", str(out)) == 0
+    result = json.loads(out.read_text())
+    rows = {row["learner"]: row for row in result["rows"]}
+    assert set(rows) == {"baseline", "full_batch", "minibatch", "per_entity"}
+    assert all(row["planning_seconds"] > 0 for row in rows.values())
+    assert "1" in result["ratios"]["cocktail_party/speedup(baseline/full_batch)"]
+    assert out.with_suffix(".png").is_file()
+    import sys
+
+    import normsim.planning
+
+    baseline_planning = sys.modules["baseline_planning"]
+    assert baseline_planning.__file__ == str(BENCHMARKS / "baseline_planning.py")
+    assert baseline_planning is not normsim.planning

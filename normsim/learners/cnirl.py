@@ -21,8 +21,10 @@ Model
   obligation, - prohibition: they start there and every step clips them back to it), read
   from the norm file (``reward_structure``) -- information the baselines do not get. The
   sign is what names a function: without it, the two norms of a kind could trade roles
-  (party 5 guests, 300 iterations, seed 0: every ``serve_guest[k]`` learnt to keep off guest
-  k), and the reward maps carried each other's labels.
+  (party 5 guests, per_entity, seed 0: every ``serve_guest[k]`` learnt to keep off guest k),
+  and the reward maps carried each other's labels. Off by default (the paper's learner is not
+  given the norm file; at 5 guests, over 3 seeds, avoid failure 0.031 with it and 0.006
+  without, the expert's 0.002: benchmarks/results/cnirl_compliance.json).
 * Maximum likelihood: mean per-step log-likelihood over every demonstration step, plus
   ``l2 * sum ||W||^2`` over the network's weight matrices (not biases, not theta); Adam
   with separate learning rates for theta and the network. Gradients are autograd's, with
