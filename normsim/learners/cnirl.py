@@ -76,15 +76,16 @@ STATE_VERSION = 1
 
 
 def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
-    """Which features each reward function may use, and where its weights start.
+    """Which features each reward function may use, and where its weights start (their signs: kept).
 
     Without structure the K + 1 functions are interchangeable (any one can learn any
     norm; the activation network then picks it), so a map labelled ``serve_guest[0]``
     may show another guest. The world knows better: the domain task uses the shared
     features, a norm instance the shared ones and its own entity's; and the modality
-    gives the sign its entity weights start from (+ obligation, - prohibition), read from
-    the norm file (``RewardSpec.modality``): information the baselines are not given.
-    Returns ``mask [K+1, D]`` (1 allowed, 0 fixed at zero) and ``prior [K+1, D]``.
+    gives the sign its entity weights start from and keep (+ obligation, - prohibition), read
+    from the norm file (``RewardSpec.modality``): information the baselines are not given.
+    Returns ``mask [K+1, D]`` (1 allowed, 0 fixed at zero) and ``prior [K+1, D]`` (its sign
+    is the one CNIRL keeps; 0 where free).
     """
     n_features = problem.mdp.n_features
     mask = np.ones((problem.n_rewards, n_features))
