@@ -1,7 +1,7 @@
 """CNIRL seconds per iteration on the shipped worlds, today's full batch beside minibatches.
 
     python benchmarks/cnirl_scale.py [--scenarios cocktail_party marathon] [--objects 1 2 5 10 20 50]
-        [--demos 200] [--iterations 15] [--warmup 5] [--batch-size 1024] [--demos-dir DIR]
+        [--demos 200] [--iterations 15] [--warmup 5] [--batch-size 1024] [--rounds 1] [--demos-dir DIR]
 
 Per scenario and number of objects: ``make_world``, 200 expert demonstrations
 (``rollout(record=True)``, seed 0; ``--demos-dir`` caches them as .npz), and four learners
@@ -20,13 +20,18 @@ side by side in this one process, stepped in turn so that a shared machine slows
 Reported per learner: the median seconds of ``train_step`` after ``--warmup`` steps, the
 demonstration rows (merged (state, context) pairs; per iteration B for minibatches), and the
 split of the median step into planning (the soft VI forward and its adjoint), the activation
-network's forward, and the rest (likelihood, the network's backward, Adam). One torch
-thread. Writes benchmarks/results/cnirl_scale.json and cnirl_scale.png (log-log).
+network's forward, and the rest (likelihood, the network's backward, Adam). ``--rounds R``
+measures every size R times over, one sweep over the sizes after another, and reports each
+figure's median over the rounds (each round's seconds kept in ``rounds_seconds``): a shared
+machine's slow spells last minutes and can hit one size of one sweep, which would move the
+t(N) / t(5) ratios. One torch thread. Writes benchmarks/results/cnirl_scale.json and
+cnirl_scale.png (log-log).
 """
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import itertools
 import json
 import platform
 import statistics
@@ -135,6 +140,16 @@ def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split,
     return rows
 
 
+def median_rows(rounds: list[list[dict]]) -> list[dict]:
+    """One row per (scenario, objects, learner): each timing's median over the rounds, and the rounds' seconds."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in itertools.chain.from_iterable(rounds):
+        groups.setdefault((row["scenario"], row["objects"], row["learner"]), []).append(row)
+    return [{**runs[0], **{key: statistics.median(r[key] for r in runs) for key in runs[0] if key.endswith("seconds")
+                           or key == "seconds_per_iteration"},
+             "rounds_seconds": [r["seconds_per_iteration"] for r in runs]} for runs in groups.values()]
+
+
 def ratios(rows: list[dict]) -> dict:
     """t(N) / t(5) per scenario and learner, and baseline / learner per size (the speed-ups)."""
     out: dict[str, Any] = {}
@@ -199,6 +214,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=count(1), default=15)
     parser.add_argument("--warmup", type=count(0), default=5)
     parser.add_argument("--batch-size", type=count(1), default=1024)
+    parser.add_argument("--rounds", type=count(1), default=1, help="sweeps over the sizes; figures are medians over them")
     parser.add_argument("--threads", type=count(1), default=1)
     parser.add_argument("--demos-dir", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=RESULTS / "cnirl_scale.json")
@@ -215,15 +231,20 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     Baseline = baseline_class()
     split = Split(planning, sys.modules["baseline_planning"])  # registered by baseline_cnirl.py
-    rows = []
-    for scenario in args.scenarios:
-        for objects in args.objects:
+    sizes = [(scenario, objects) for scenario in args.scenarios for objects in args.objects]
+    refused: list[dict] = []
+    rounds: list[list[dict]] = []
+    for _ in range(args.rounds):
+        rounds.append([])
+        for scenario, objects in sizes:
             try:
-                rows += measure(scenario, objects, args, split, Baseline)
+                rounds[-1] += measure(scenario, objects, args, split, Baseline)
             except NormsimError as error:  # a size the world refuses (e.g. more locations than cells) is reported, not fatal
-                rows.append({"scenario": scenario, "objects": objects, "error": f"{type(error).__name__}: {error}"})
-                print(json.dumps(rows[-1]), flush=True)
-    measured = [r for r in rows if "error" not in r]
+                refused.append({"scenario": scenario, "objects": objects, "error": f"{type(error).__name__}: {error}"})
+                print(json.dumps(refused[-1]), flush=True)
+        sizes = [size for size in sizes if size not in {(r["scenario"], r["objects"]) for r in refused}]
+    measured = median_rows(rounds)
+    rows = measured + refused
     if not measured:
         parser.exit(2, f"{parser.prog}: error: no size could be measured ({rows[0]['error'] if rows else 'none given'})\n")
     result = {
@@ -232,6 +253,7 @@ def main() -> None:
         "machine": {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
                     "threads": args.threads},
         "demonstrations": args.demos, "iterations": args.iterations, "warmup": args.warmup, "batch_size": args.batch_size,
+        "rounds": args.rounds,
         "ratios": ratios(measured), "rows": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

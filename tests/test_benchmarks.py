@@ -90,14 +90,17 @@ def test_scale_benchmark_refuses_bad_input(monkeypatch, capsys, args, message) -
 
 def test_scale_benchmark_times_todays_learner_on_todays_planning(monkeypatch, tmp_path) -> None:
     """The baseline runs on its own copy of today's planning (so that it does not speed up with
-    normsim.planning), and its planning time is measured as the new learners' is."""
+    normsim.planning), its planning time is measured as the new learners' is, and rounds merge
+    into one row per learner and size."""
     out = tmp_path / "scale.json"
     assert run(load("cnirl_scale"), monkeypatch, "--scenarios", "cocktail_party", "--objects", "1", "--demos", "3",
-               "--iterations", "2", "--warmup", "1", "--out", str(out)) == 0
+               "--iterations", "2", "--warmup", "1", "--rounds", "2", "--out", str(out)) == 0
     result = json.loads(out.read_text())
     rows = {row["learner"]: row for row in result["rows"]}
-    assert set(rows) == {"baseline", "full_batch", "minibatch", "per_entity"}
+    assert set(rows) == {"baseline", "full_batch", "minibatch", "per_entity"} and len(result["rows"]) == 4
     assert all(row["planning_seconds"] > 0 for row in rows.values())
+    for row in rows.values():  # one row per learner and size: the median over the rounds
+        assert len(row["rounds_seconds"]) == 2 and min(row["rounds_seconds"]) <= row["seconds_per_iteration"]
     assert "1" in result["ratios"]["cocktail_party/speedup(baseline/full_batch)"]
     assert out.with_suffix(".png").is_file()
     import sys
