@@ -1,13 +1,16 @@
 """benchmarks/cnirl_compliance.py: bad arguments are refused before any work, and runs of other settings
 merge into one results file instead of replacing each other; benchmarks/cnirl_scale.py refuses bad input
-before any work too."""
+before any work too, and times today's learner on its own copy of today's planning."""
 from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import pytest
+
+import normsim.planning
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -103,10 +106,6 @@ def test_scale_benchmark_times_todays_learner_on_todays_planning(monkeypatch, tm
         assert len(row["rounds_seconds"]) == 2 and min(row["rounds_seconds"]) <= row["seconds_per_iteration"]
     assert "1" in result["ratios"]["cocktail_party/speedup(baseline/full_batch)"]
     assert out.with_suffix(".png").is_file()
-    import sys
-
-    import normsim.planning
-
     baseline_planning = sys.modules["baseline_planning"]
     assert baseline_planning.__file__ == str(BENCHMARKS / "baseline_planning.py")
     assert baseline_planning is not normsim.planning
