@@ -154,7 +154,8 @@ class CNIRL(Learner):
         self._generator = torch.Generator().manual_seed(self.seed)
         mask, prior = reward_structure(problem) if structured else (np.ones((self.n_rewards, mdp.n_features)), 0.0)
         self._theta_mask = torch.as_tensor(mask, dtype=self.dtype)
-        self._theta_sign = torch.as_tensor(np.sign(prior), dtype=self.dtype)  # [K+1, D]: +1, -1, or 0 (free)
+        # [K+1, D]: +1, -1, or 0 (free); None without structure, so the step does no clipping at all
+        self._theta_sign = torch.as_tensor(np.sign(prior), dtype=self.dtype) if structured else None
         noise = theta_init * torch.randn(self.n_rewards, mdp.n_features, generator=self._generator, dtype=self.dtype)
         self.theta = torch.nn.Parameter((noise + torch.as_tensor(prior, dtype=self.dtype)) * self._theta_mask)
         self._keep_signs()
@@ -281,6 +282,8 @@ class CNIRL(Learner):
 
     def _keep_signs(self) -> None:
         """Clip the weights that ``structured`` signs back to their modality's sign (a projected step)."""
+        if self._theta_sign is None:
+            return
         with torch.no_grad():
             self.theta.masked_fill_(self._theta_sign * self.theta < 0, 0.0)
 
