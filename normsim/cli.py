@@ -60,7 +60,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     if args.render:
         if args.episodes < 1:
             raise NormsimError("--render needs at least one episode", field="--episodes")
-        output_file(args.render, "--render", overwrite=args.overwrite)
+        output_file(args.render, "--render", overwrite=args.overwrite, suffix=".gif")
     world = cliargs.world(args)
     agents = list(make_env(world).possible_agents)
     robot, humans = None, {}
@@ -242,6 +242,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     stray = sorted(set(hyperparameters) - set(args.learner))
     if stray:
         raise NormsimError(f"--hp for {', '.join(stray)}, which is not a --learner of this sweep", field="--hp")
+    from normsim.training import check_learner_settings
+
+    for learner in dict.fromkeys(args.learner):  # an unknown learner or a bad value: said before the first job
+        refused = check_learner_settings(learner, hyperparameters.get(learner, {}))
+        if refused is not None:
+            raise refused
     unique = lambda values: list(dict.fromkeys(values))  # noqa: E731  (--seeds 0 0 is one seed)
     grid = Grid(scenarios=unique(args.scenario), learners=unique(args.learner), objects=unique(args.objects),
                 seeds=unique(args.seeds), demos=args.demos, iterations=args.iterations, eval_every=args.eval_every,

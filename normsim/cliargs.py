@@ -7,14 +7,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 from typing import Any
 
 from normsim.errors import NormsimError
-from normsim.files import FileRefused, check_output_file, check_output_folder
+from normsim.files import FileRefused, check_output_file, check_output_folder, holds_model
 
 SEED_LIMIT = 2**63  # seeds are numpy int64 and torch seeds: [0, 2**63)
 MAX_CELLS_X_OBJECTS = 1_000_000  # grid cells x objects: beyond this a world takes minutes or memory it cannot have
+MAX_STEPS = 10_000_000  # episodes x horizon of one command: beyond this it runs for hours or writes gigabytes
 
 
 def seed(text: str) -> int:
@@ -70,6 +72,8 @@ def world(args: argparse.Namespace):
     from normsim.worlds import make_world
 
     scenario = load_scenario(args.scenario, overrides(args) or None)
+    _check_steps(args, scenario.horizon)
+    _check_outputs_are_no_inputs(args, scenario)
     cells = scenario.grid.width * scenario.grid.height
     if cells * scenario.objects > MAX_CELLS_X_OBJECTS:
         raise NormsimError(f"{scenario.grid.width} x {scenario.grid.height} cells x {scenario.objects} objects is more "
@@ -86,12 +90,52 @@ def world(args: argparse.Namespace):
     return make_world(scenario)
 
 
-def output_file(path: str, flag: str = "--out", overwrite: bool = False) -> Path:
-    """An output file's absolute path, checked before any work; an existing file is replaced only with ``--overwrite``."""
+def _check_steps(args: argparse.Namespace, horizon: int) -> None:
+    """A command's episodes x horizon within MAX_STEPS (``--episodes``, and ``--eval-episodes`` when it evaluates)."""
+    for name in ("episodes", "eval_episodes"):
+        episodes = getattr(args, name, None)
+        if name == "eval_episodes" and not getattr(args, "eval_every", 0):
+            continue
+        if isinstance(episodes, int) and episodes * horizon > MAX_STEPS:
+            raise NormsimError(f"{episodes:,} episodes x horizon {horizon:,} = {episodes * horizon:,} steps, more than the "
+                               f"{MAX_STEPS:,} steps one command runs", field="--" + name.replace("_", "-"))
+
+
+def _check_outputs_are_no_inputs(args: argparse.Namespace, scenario) -> None:
+    """No output file of the command is one of its inputs (the scenario, its norm file)."""
+    inputs = [p for p in (scenario.source_path, scenario.norms_path) if p is not None]
+    for flag in ("out", "render"):
+        path = getattr(args, flag, None)
+        if not isinstance(path, str) or Path(path).is_dir():
+            continue
+        for given in inputs:
+            if _same_file(Path(path), given):
+                raise NormsimError(f"is an input of this command ({given}): writing it would destroy what the command "
+                                   f"reads", file=path, field=f"--{flag}")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def output_file(path: str, flag: str = "--out", overwrite: bool = False, suffix: str | None = None) -> Path:
+    """An output file's absolute path, checked before any work; an existing file is replaced only with ``--overwrite``.
+
+    A file inside a model folder (``files.holds_model``) is refused: only the run that owns the folder writes
+    there. ``suffix`` (``.gif``): the format the file is written in, which its name must say.
+    """
     try:
         target = check_output_file(path)
     except FileRefused as error:
         raise NormsimError(str(error), file=path, field=flag) from None
+    if suffix is not None and target.suffix.lower() != suffix:
+        raise NormsimError(f"must end with {suffix} (it is written as {suffix[1:].upper()})", file=path, field=flag)
+    if holds_model(target.parent):
+        raise NormsimError(f"is inside the model folder {target.parent}, which only `normsim train` writes: "
+                           f"choose a path outside it", file=path, field=flag)
     if target.exists() and not overwrite:
         raise NormsimError("exists; pass --overwrite to replace it", file=path, field=flag)
     return target

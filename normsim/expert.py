@@ -194,7 +194,10 @@ class NormMonitor:
             if opened.any():
                 rows = block.stop - block.start
                 steps = np.asarray(deadline(env.unwrapped.scope(kind), rows=rows), np.int64).reshape(rows)
-                self.due[block] = np.where(opened, self.step + steps, self.due[block])
+                if (steps[opened] < 1).any():  # README: a deadline is >= 1 step
+                    raise deadline.error(f"gives {steps[opened].min()} steps: a deadline must be >= 1")
+                due = self.step + np.minimum(steps, NO_DEADLINE - self.step)  # saturates: int64 never wraps
+                self.due[block] = np.where(opened, due, self.due[block])
         self._pending[:] = False
 
     def _event(self, what: str, j: int) -> None:

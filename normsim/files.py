@@ -153,6 +153,16 @@ def check_output_folder(path: str | os.PathLike[str]) -> Path:
     return target
 
 
+# --- model folders ---------------------------------------------------------------------------------
+MODEL_FILES = ("model.json", "checkpoint.pt", "metrics.jsonl")  # a folder holding one of them holds a model
+
+
+def holds_model(folder: str | os.PathLike[str]) -> bool:
+    """Whether ``folder`` holds a model (one of MODEL_FILES, even a dangling link): only its run writes there."""
+    folder = Path(folder)
+    return any((folder / name).exists() or (folder / name).is_symlink() for name in MODEL_FILES)
+
+
 # --- one run per folder --------------------------------------------------------------------------
 LOCK_NAME = ".lock"
 

@@ -13,7 +13,10 @@ A model folder holds:
 from __future__ import annotations
 
 import contextlib
+import io
 import json
+import pickle
+import re
 import signal
 import sys
 import threading
@@ -25,7 +28,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from normsim import provenance
+from normsim import files, provenance
 from normsim.demos import Demonstrations
 from normsim.errors import CheckpointError, DemonstrationsError, NormsimError
 from normsim.evaluation.rollout import LearnerPolicy, rollout
@@ -36,10 +39,13 @@ from normsim.worlds import World
 
 MODEL_FORMAT = 1
 MAX_MODEL_JSON_BYTES = 1024 * 1024
+MAX_JSON_DEPTH = 64  # model.json nesting: json.loads recurses per level
+MAX_CHECKPOINT_BYTES = 4 * 2**30
+MAX_NETWORK_GIB = 2.0  # a learner's networks with their gradients and optimiser state, estimated before one is built
 # How train() treats a folder that already holds a model (unless resuming): the library's callers
 # (sweeps, quickstart) reuse their own folders; `normsim train` refuses or moves the old one aside.
 IF_EXISTS = ("reuse", "refuse", "overwrite")
-MODEL_FILES = ("model.json", "checkpoint.pt", "metrics.jsonl")
+MODEL_FILES = files.MODEL_FILES
 # Held-out evaluation episodes use their own seed stream, never the demonstrations'.
 EVAL_SEED_OFFSET = 1_000_003
 
@@ -66,6 +72,9 @@ def check_demonstrations(demos: Demonstrations, world: World, source: str = "dem
     if demos.contexts.ndim != 2 or demos.contexts.shape[1] != world.context_size:
         columns = demos.contexts.shape[1] if demos.contexts.ndim == 2 else demos.contexts.shape
         problems.append(("contexts", f"{columns} context columns, the scenario has {world.context_size}"))
+    elif demos.n_steps and not ((demos.contexts >= 0.0) & (demos.contexts <= 1.0)).all():  # NaN too
+        worst = demos.contexts[~((demos.contexts >= 0.0) & (demos.contexts <= 1.0))][0]
+        problems.append(("contexts", f"a context value of {worst:g}, outside the [0, 1] every context field is scaled to"))
     for key, size in (("states", mdp.n_states), ("actions", mdp.n_actions)):
         values = getattr(demos, key)
         if demos.n_steps and (values.min() < 0 or values.max() >= size):
@@ -93,6 +102,11 @@ def check_provenance(demos: Demonstrations, world: World, source: str = "demonst
         raise DemonstrationsError(f"made with other scenario settings or norm files (digest {recorded['scenario_digest']}, "
                                   f"this scenario's {digest}); pass --force to train on them anyway",
                                   file=source, field="scenario_digest")
+    if not force and demos.scenario and demos.scenario != world.scenario.resolved_yaml():
+        # the digest says these settings, the scenario text stored beside it says others: one of them was edited
+        raise DemonstrationsError("the scenario text stored with the demonstrations differs from this scenario's, though "
+                                  "their digest says otherwise (an edited file?); pass --force to train on them anyway",
+                                  file=source, field="scenario")
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -135,10 +149,16 @@ def expert_rates(world: World, episodes: int, seed: int) -> dict[str, Any]:
 
 
 def _load_checkpoint(learner: Learner, path: Path) -> None:
+    try:  # a regular file of bounded size, read without blocking (a FIFO is refused, not waited on)
+        data = read_regular(path, MAX_CHECKPOINT_BYTES)
+    except FileRefused as error:
+        message = "no checkpoint to resume from" if str(error) == "no such file" else str(error)
+        raise CheckpointError(message, file=str(path)) from None
     try:
-        state = torch.load(path, weights_only=True)  # no pickled code: tensors and plain data only
-    except FileNotFoundError:
-        raise CheckpointError("no checkpoint to resume from", file=str(path)) from None
+        state = torch.load(io.BytesIO(data), weights_only=True)  # no pickled code: tensors and plain data only
+    except pickle.UnpicklingError:  # (torch's advice, to load it with weights_only=False, is no advice for a stranger's file)
+        raise CheckpointError("unreadable checkpoint: it holds objects other than tensors and plain data, which "
+                              "normsim never loads", file=str(path)) from None
     except Exception as error:
         raise CheckpointError(f"unreadable checkpoint ({_brief(error)})", file=str(path)) from None
     poisoned = _non_finite(state)
@@ -152,7 +172,7 @@ def _load_checkpoint(learner: Learner, path: Path) -> None:
 
 def _brief(error: BaseException) -> str:
     """``Type: first line`` of an exception: torch's messages run to several paragraphs."""
-    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    lines = [line.strip() for line in str(error).splitlines() if line.strip() and "weights_only" not in line]
     text = lines[0] if lines else ""
     return f"{type(error).__name__}: {text[:300]}" if text else type(error).__name__
 
@@ -220,15 +240,46 @@ def build_learner(world: World, name: str, seed: int, hyperparameters: dict[str,
         raise fail("learner", str(error)) from None
     if not isinstance(hyperparameters, dict) or not all(isinstance(k, str) for k in hyperparameters):
         raise fail("hyperparameters", f"{name}: hyperparameters must map names to values, got {str(hyperparameters)[:120]}")
-    defaults = _defaults(cls)
-    for key, value in hyperparameters.items():
-        problem = _hyperparameter_problem(key, value, defaults[key]) if key in defaults else None
-        if problem:
-            raise fail("hyperparameters", f"{name}: {key}: {problem}")
+    refused = check_learner_settings(name, hyperparameters, fail)
+    if refused is not None:
+        raise refused
+    hidden = hyperparameters.get("hidden", _defaults(cls).get("hidden"))
+    if isinstance(hidden, (list, tuple)) and hidden:
+        gib = network_gib(world.problem(), [int(h) for h in hidden])
+        if gib > MAX_NETWORK_GIB:
+            raise fail("hyperparameters", f"{name}: hidden: layers {list(hidden)[:4]} would need ~{gib:,.1f} GiB for the "
+                                          f"networks and their training state, more than the {MAX_NETWORK_GIB:g} GiB allowed")
     try:
         return cls(world.problem(), seed=seed, **hyperparameters)
     except (TypeError, ValueError) as error:  # an unknown name, or a value the learner refuses
         raise fail("hyperparameters", f"{name}: {error}") from None
+
+
+def check_learner_settings(name: str, hyperparameters: dict[str, Any],
+                           fail: Callable[[str, str], NormsimError] | None = None) -> NormsimError | None:
+    """A known learner and hyperparameters of the types and ranges it takes (checked without a world,
+    as a sweep does before its first job); the error to raise, or None."""
+    fail = fail or (lambda field, message: NormsimError(message, field=f"--{'learner' if field == 'learner' else 'hp'}"))
+    try:
+        cls = get_learner(name)
+    except ValueError as error:
+        return fail("learner", str(error))
+    defaults = _defaults(cls)
+    for key, value in hyperparameters.items():
+        problem = _hyperparameter_problem(key, value, defaults[key]) if key in defaults else None
+        if problem:
+            return fail("hyperparameters", f"{name}: {key}: {problem}")
+    return None
+
+
+def network_gib(problem: Any, hidden: list[int]) -> float:
+    """An upper estimate of a network's memory with ``hidden`` layers: weights, gradients and two Adam moments
+    in float64, the input as wide as the state one-hot, context and activation input together."""
+    inputs = problem.mdp.n_states + problem.context_size + problem.activation_size
+    outputs = problem.n_rewards + problem.mdp.n_actions
+    sizes = [inputs, *hidden, outputs]
+    parameters = sum((a + 1) * b for a, b in zip(sizes, sizes[1:]))
+    return 4 * 8 * parameters / 2**30
 
 
 # Hyperparameters are checked against the type of their default in the learner's constructor,
@@ -315,7 +366,8 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:  # an unwritable place, or a file by that name
         raise CheckpointError(f"cannot make the model folder: {error.strerror or error}", file=str(out)) from None
-    with _owned(out):
+    fresh = not resume and not files.holds_model(out)
+    with _owned(out), _no_half_made_model(fresh, model_file, checkpoint, metrics_file):
         learner.setup(demos)
         if resume:
             _load_checkpoint(learner, checkpoint)
@@ -445,6 +497,19 @@ def _claim_folder(out: Path, if_exists: str) -> None:
 
 
 @contextlib.contextmanager
+def _no_half_made_model(fresh: bool, model_file: Path, checkpoint: Path, metrics_file: Path):
+    """A fresh run that fails (diverges, runs out of memory, is interrupted) before its first checkpoint
+    takes back its model.json and metrics.jsonl: the folder must not read as holding a model."""
+    try:
+        yield
+    except BaseException:
+        if fresh and not checkpoint.exists():
+            for path in (model_file, metrics_file):
+                path.unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
 def _owned(out: Path):
     """The folder's lock for the run's lifetime (``files.folder_lock``), refusals as CheckpointError."""
     lock = folder_lock(out)
@@ -505,7 +570,9 @@ def read_model_info(folder: str | Path) -> dict[str, Any]:
     if not path.exists() and not path.is_symlink():
         raise CheckpointError("not a model folder (no model.json)", file=str(path))
     try:
-        info = json.loads(read_regular(path, MAX_MODEL_JSON_BYTES).decode("utf-8"))
+        text = read_regular(path, MAX_MODEL_JSON_BYTES).decode("utf-8")
+        _check_json_depth(text, path)
+        info = json.loads(text)
     except FileRefused as error:
         raise CheckpointError(str(error), file=str(path)) from None
     except json.JSONDecodeError as error:
@@ -524,6 +591,21 @@ def read_model_info(folder: str | Path) -> dict[str, Any]:
     if info["format"] != MODEL_FORMAT:
         raise CheckpointError(f"format {info['format']}, expected {MODEL_FORMAT}", file=str(path), field="format")
     return info
+
+
+def _check_json_depth(text: str, path: Path) -> None:
+    """Refuse JSON nested deeper than MAX_JSON_DEPTH (counted on the brackets outside strings, without recursion)."""
+    depth = 0
+    for found in re.finditer(r'"(?:[^"\\]|\\.)*"|[\[\]{}]', text):
+        bracket = found[0]
+        if bracket in "[{":
+            depth += 1
+            if depth > MAX_JSON_DEPTH:
+                line = text.count("\n", 0, found.start()) + 1
+                col = found.start() - (text.rfind("\n", 0, found.start()) + 1) + 1
+                raise CheckpointError(f"nested more than {MAX_JSON_DEPTH} deep", file=str(path), line=line, col=col)
+        elif bracket in "]}":
+            depth -= 1
 
 
 def load_model(folder: str | Path, world: World) -> Learner:

@@ -34,14 +34,23 @@ class Validation:
 def validate(paths: list[str], scenario: str | None = None) -> Validation:
     """Check every file; ``scenario`` (a name or path): norm files are checked as that scenario's norms."""
     found = Validation()
+    alone: list[tuple[int, Path]] = []  # norm files checked without a vocabulary: (summary index, path)
+    named: set[Path] = set()  # norm files of the scenarios checked here (their names were checked there)
     for file in _expand(paths, found.problems):
         try:
-            summary, warnings = _validate_file(file, scenario)
+            summary, warnings, norms, unchecked = _validate_file(file, scenario)
         except NormsimError as exc:
             found.problems += [str(p) for p in exc.flatten()]
             continue
+        if norms is not None:
+            named.add(norms)
+        if unchecked is not None:
+            alone.append((len(found.summaries), unchecked))
         found.summaries.append(summary)
         found.warnings += [w for w in warnings if w not in found.warnings]  # a norm file shared by two scenarios warns once
+    for index, path in alone:
+        if path not in named:
+            found.summaries[index] += "; names and types not checked (no scenario here uses it: pass --scenario)"
     return found
 
 
@@ -70,29 +79,33 @@ def _expand(paths: list[str], problems: list[str]) -> list[str]:
     for given in paths:
         path = Path(given)
         if path.is_dir():
-            found = sorted(p for p in path.iterdir() if p.suffix in YAML_SUFFIXES and p.is_file())
+            # every *.yaml but folders: a FIFO, a device or a symlink loop is reported by the loader, not skipped
+            found = sorted(p for p in path.iterdir() if p.suffix in YAML_SUFFIXES and not p.is_dir())
             files += [str(p) for p in found]
             if not found:
                 problems.append(f"{given}: no .yaml or .yml files in this folder")
-        elif path.exists():
+        elif path.exists() or path.is_symlink():
             files.append(given)
         else:
             problems.append(f"{given}: no such file or folder")
     return files
 
 
-def _validate_file(file: str, scenario: str | None) -> tuple[str, list[str]]:
+def _validate_file(file: str, scenario: str | None) -> tuple[str, list[str], Path | None, Path | None]:
+    """The summary, the warnings, the norm file checked with a scenario's vocabulary, and a norm file
+    checked alone (its names and types unchecked)."""
     doc = load_yaml(file)
     data = doc.data if isinstance(doc.data, dict) else {}
     if "entities" in data:
         world = _built(scenario_from_doc(doc))
-        return _scenario_summary(file, world), _world_warnings(world)
+        return _scenario_summary(file, world), _world_warnings(world), world.scenario.norms_path.resolve(), None
     if "norms" in data:
         if scenario is None:
             norm_set = norms_from_doc(doc)
-            return _norms_summary(file, norm_set), conflict_warnings(norm_set)
+            return _norms_summary(file, norm_set), conflict_warnings(norm_set), None, Path(file).resolve()
         built = _built(load_scenario(scenario, {"norms": str(Path(file).resolve())}))
-        return _norms_summary(file, built.norm_set) + f", as the norms of {built.scenario.name}", _world_warnings(built)
+        summary = _norms_summary(file, built.norm_set) + f", as the norms of {built.scenario.name}"
+        return summary, _world_warnings(built), Path(file).resolve(), None
     line, col = doc.positions.locate(())
     raise OntologyError("neither a norm file (no `norms:`) nor a scenario (no `entities:`)", file=file, line=line, col=col)
 

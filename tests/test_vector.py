@@ -336,11 +336,16 @@ def test_literals() -> None:
     assert compile_vector("1e-9 > 0.0 && 2.5e3 == 2500.0", TYPES)({}) is True
 
 
-def test_overflow_wraps_without_crashing() -> None:
+def test_overflow_is_an_error() -> None:
+    """CEL's ints are 64-bit and overflow is an error (issue 24: it used to wrap around)."""
     big = compile_vector("t * 9223372036854775807 + t", TYPES)
-    assert big({"t": 2}) == (2 * 9223372036854775807 + 2 + 2**63) % 2**64 - 2**63  # as numpy wraps
-    assert big({"t": np.array([2])}).tolist() == [big({"t": 2})]
-    assert compile_vector("-9223372036854775808 / -1", TYPES)({}) == -9223372036854775808
+    for env in ({"t": 2}, {"t": np.array([2])}):
+        with pytest.raises(ExprEvaluationError, match="overflow"):
+            big(env)
+    assert big({"t": 0}) == 0 and big({"t": -1}) == -9223372036854775808
+    assert compile_vector("t * 3 - 1", TYPES)({"t": np.array([2, -2])}).tolist() == [5, -7]
+    with pytest.raises(ExprError, match="overflow"):  # constants: at compile time
+        compile_vector("-9223372036854775808 / -1", TYPES)
     with pytest.raises(ExprEvaluationError):
         compile_vector("int(1e30)", TYPES)({})
 

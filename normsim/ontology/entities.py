@@ -25,6 +25,21 @@ _COLOR = re.compile(r"^#[0-9a-fA-F]{6}$")
 
 Number = Annotated[float, Field(allow_inf_nan=False)]
 Expression = str  # CEL, compiled and type-checked when the scenario loads
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1  # CEL's ints, and numpy's int64 statuses
+
+
+def int64_problem(value: Any) -> str | None:
+    """Why an int literal cannot be a CEL int or an int64 status, or None."""
+    if isinstance(value, int) and not isinstance(value, bool) and not INT64_MIN <= value <= INT64_MAX:
+        return f"{value} is outside the int64 range (-2**63 .. 2**63 - 1)"
+    return None
+
+
+def _ordered(low: Any, high: Any, what: str) -> None:
+    """Literal bounds of a draw: low <= high (expressions are checked when the scenario loads)."""
+    numbers = [v for v in (low, high) if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    if len(numbers) == 2 and low > high:
+        raise ValueError(f"{what}: [low, high] needs low <= high, got [{low}, {high}]")
 
 
 class UniformInt(FrozenModel):
@@ -32,11 +47,33 @@ class UniformInt(FrozenModel):
 
     uniform_int: tuple[int | Expression, int | Expression]
 
+    @field_validator("uniform_int", mode="before")
+    @classmethod
+    def _whole_bounds(cls, value: Any) -> Any:
+        """One message for a bound that is no int (not one per member of the union), and int64 bounds."""
+        if isinstance(value, (list, tuple)):
+            for bound in value:
+                if isinstance(bound, bool) or isinstance(bound, float) or not isinstance(bound, (int, str)):
+                    raise ValueError(f"uniform_int bounds are ints or CEL int expressions, got {bound!r}")
+                if int64_problem(bound):
+                    raise ValueError(f"uniform_int: {int64_problem(bound)}")
+        return value
+
+    @model_validator(mode="after")
+    def _low_high(self) -> UniformInt:
+        _ordered(*self.uniform_int, "uniform_int")
+        return self
+
 
 class Uniform(FrozenModel):
     """A uniform double in [low, high)."""
 
     uniform: tuple[Number | Expression, Number | Expression]
+
+    @model_validator(mode="after")
+    def _low_high(self) -> Uniform:
+        _ordered(*self.uniform, "uniform")
+        return self
 
 
 class Bernoulli(FrozenModel):
@@ -44,8 +81,20 @@ class Bernoulli(FrozenModel):
 
     bernoulli: Number | Expression
 
+    @field_validator("bernoulli")
+    @classmethod
+    def _probability(cls, value: Any) -> Any:
+        return _probability(value)
+
 
 Draw = UniformInt | Uniform | Bernoulli
+_DRAWS = {"uniform_int": UniformInt, "uniform": Uniform, "bernoulli": Bernoulli}
+
+
+def _probability(value: Any) -> Any:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and not 0.0 <= value <= 1.0:
+        raise ValueError(f"a probability must lie in [0, 1], got {value}")
+    return value
 
 
 class StatusField(FrozenModel):
@@ -62,6 +111,16 @@ class StatusField(FrozenModel):
     context: bool = False
     range: tuple[Number, Number] | None = None
     description: str = ""
+
+    @field_validator("initial", mode="before")
+    @classmethod
+    def _one_draw(cls, value: Any) -> Any:
+        """A mapping naming a draw is that draw: its own message, not one per member of the union."""
+        if isinstance(value, dict) and len(value) == 1 and next(iter(value)) in _DRAWS:
+            return _DRAWS[next(iter(value))].model_validate(value)  # a ValidationError here names the draw's field
+        if int64_problem(value):
+            raise ValueError(int64_problem(value))
+        return value
 
     @model_validator(mode="after")
     def _consistent(self) -> StatusField:
@@ -102,9 +161,7 @@ class Rule(FrozenModel):
     @field_validator("probability")
     @classmethod
     def _probability(cls, value: Any) -> Any:
-        if isinstance(value, float) and not 0.0 <= value <= 1.0:
-            raise ValueError(f"probability must lie in [0, 1], got {value}")
-        return value
+        return _probability(value)
 
 
 class PolicyRule(FrozenModel):
@@ -116,6 +173,11 @@ class PolicyRule(FrozenModel):
     when: Expression = "true"
     probability: Number | Expression = 1.0
     action: str | tuple[str, ...]
+
+    @field_validator("probability")
+    @classmethod
+    def _probability(cls, value: Any) -> Any:
+        return _probability(value)
 
     @property
     def choices(self) -> tuple[str, ...]:
@@ -162,6 +224,17 @@ class EntityKind(FrozenModel):
     rules: tuple[Rule, ...] = ()
     display: tuple[DisplayRule, ...] = ()
     activation_inputs: dict[str, Expression] = Field(default_factory=dict)
+
+    @field_validator("count", mode="before")
+    @classmethod
+    def _positive(cls, value: Any) -> Any:
+        if isinstance(value, bool):
+            raise ValueError(f"count must be an int >= 1 or a CEL int expression, got {value!r}")
+        if isinstance(value, int) and value < 1:
+            raise ValueError(f"count must be >= 1 (a kind has at least one entity), got {value}")
+        if int64_problem(value):
+            raise ValueError(int64_problem(value))
+        return value
 
     @model_validator(mode="after")
     def _consistent(self) -> EntityKind:

@@ -156,6 +156,10 @@ def compile_expression(
     if pos is None and line is not None:
         pos = Pos(line, col or 1, ((0, line, col or 1),))
     where = _Locator(file, pos, field)
+    try:  # first, so that neither compiler recurses without bound (and cel's nesting limit is said in words)
+        vector.check_nesting(source)
+    except vector.ExprTooDeep as exc:
+        raise where.error(exc.offset, exc.message) from None
     program = _compile(source, where)
     start_line, start_col = pos.at(0) if pos else (None, None)
     if allowed is None:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import os
+import re
 from collections.abc import Mapping
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -11,7 +12,9 @@ from typing import Annotated, Any
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from normsim.errors import NormsimError, OntologyError
-from normsim.ontology.entities import Bernoulli, EntityKind, Metric, Uniform, UniformInt
+from normsim.files import FileRefused, check_regular
+from normsim.ontology import vector
+from normsim.ontology.entities import POSITION_FIELDS, Bernoulli, EntityKind, Metric, Uniform, UniformInt, int64_problem
 from normsim.ontology.expressions import CompiledExpression, FieldTypes, Vocabulary, compile_expression, hint
 from normsim.ontology.norms import FrozenModel, Located, NormSet, field_name, load_norms, validation_problems
 from normsim.ontology.yamlio import NodePath, Pos, PositionMap, YamlDoc, dump_yaml, load_yaml, parse_yaml
@@ -22,6 +25,15 @@ OVERRIDE = "<override>"
 BEHAVIOURS = "normsim.behaviours"  # entry-point group of Python behaviours of human kinds
 _FEATURE_RESULTS = (bool, int, float)
 _RESERVED = ("robot", "self", "t", "N", "params", "action", "grid")
+WORLDS = "normsim.worlds"  # entry-point group of Python worlds, named by `engine:`
+MAX_COUNT = 1_000_000  # entities of a kind (as many as the CLI's cells x objects allow)
+MAX_HORIZON = 100_000  # steps of an episode: a command's episodes x horizon is bounded too (normsim.cliargs)
+MAX_EXPRESSION_COST = 10_000_000  # values one evaluation of a dynamic expression may compute (vector.VectorExpression.cost)
+_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+# Words an expression cannot use as a name: CEL's keywords and reserved words, and the functions and macros it calls.
+_CEL_WORDS = frozenset(vector._KEYWORDS | vector._RESERVED | {
+    "int", "uint", "double", "bool", "string", "bytes", "list", "map", "type", "dyn", "null_type", "size", "has",
+    "exists", "all", "exists_one", "filter", "matches", "contains", "startsWith", "endsWith", "timestamp", "duration"})
 
 # The robot's moves by action name: (dx, dy). A lane is an x column, forward is +y.
 ROBOT_MOVES: dict[str, tuple[int, int]] = {
@@ -90,7 +102,7 @@ class Scenario(FrozenModel):
     gamma: float = Field(gt=0, lt=1)
     beta: float = Field(gt=0, allow_inf_nan=False)
     expert_beta: float = Field(gt=0, allow_inf_nan=False)
-    horizon: int = Field(ge=1)
+    horizon: int = Field(ge=1, le=MAX_HORIZON)
     params: dict[str, Annotated[bool | int | float, Field(allow_inf_nan=False)]] = Field(default_factory=dict)
     entities: dict[str, EntityKind] = Field(min_length=1)
     metrics: dict[str, Metric] = Field(default_factory=dict)
@@ -110,6 +122,7 @@ class Scenario(FrozenModel):
         if isinstance(value, dict):
             problems = [((name,), f"must be a number or a bool, got {item!r}") for name, item in value.items()
                         if not isinstance(item, (bool, int, float))]
+            problems += [((name,), int64_problem(item)) for name, item in value.items() if int64_problem(item)]
             if problems:
                 raise Located(problems)
         return value
@@ -122,7 +135,10 @@ class Scenario(FrozenModel):
                 problems.append((("actions", index), f"unknown robot action '{action}' (actions: {', '.join(ROBOT_MOVES)}){hint(action, ROBOT_MOVES)}"))
         problems += _duplicates([f.name for f in self.reward_features], ("reward_features",), "feature name", "name")
         for kind in self.entities:
-            if kind in _RESERVED:
+            if not _IDENTIFIER.match(kind) or kind in _CEL_WORDS:
+                why = "is a word of CEL" if kind in _CEL_WORDS else "is no CEL identifier (letters, digits, _)"
+                problems.append((("entities", kind), f"kind name '{kind}' {why}: expressions could not name it"))
+            elif kind in _RESERVED:
                 problems.append((("entities", kind), f"'{kind}' is a built-in name of expressions: name the kind otherwise"))
             elif kind in self.params:
                 problems.append((("entities", kind), f"'{kind}' is also a parameter: name one of them otherwise"))
@@ -137,20 +153,39 @@ class Scenario(FrozenModel):
                 if name not in shared:
                     message = f"'{name}' is not a reward feature without for_each (features: {', '.join(shared)}){hint(name, shared)}"
                     problems.append((("domain", "reward", name), message))
+        problems += self._agent_collisions()
         if problems:
             raise Located(problems)
         return self
+
+    def _agent_collisions(self) -> list[tuple[NodePath, str]]:
+        """A single agent named like an agent of a counted kind (``guest_0`` beside ``guest``): one would hide the other."""
+        counted = [kind for kind, spec in self.entities.items() if spec.agent and not spec.single]
+        problems = []
+        for kind, spec in self.entities.items():
+            for other in counted:
+                if spec.agent and kind != other and re.fullmatch(rf"{re.escape(other)}_\d+", kind):
+                    problems.append((("entities", kind), f"agent kind '{kind}' is also the name of an agent of kind "
+                                                         f"'{other}' ({other}_0, {other}_1, ...): name it otherwise"))
+        return problems
 
     def _outside_cells(self) -> list[tuple[NodePath, str]]:
         cells: list[tuple[NodePath, Cell]] = [(("robot", "start"), self.robot.start)]
         cells += [(("domain", "goal", i), cell) for i, cell in enumerate(self.domain.goal)]
         cells += [(("entities", kind, "cells", i), cell) for kind, spec in self.entities.items() for i, cell in enumerate(spec.cells)]
         width, height = self.grid.width, self.grid.height
-        return [
+        outside = [
             (path, f"cell ({x}, {y}) is outside the {width} x {height} grid (0 <= x < {width}, 0 <= y < {height})")
             for path, (x, y) in cells
             if not (0 <= x < width and 0 <= y < height)
         ]
+        for kind, spec in self.entities.items():  # a moving entity's literal start
+            for axis, size in zip(POSITION_FIELDS, (width, height)):
+                start = spec.status[axis].initial if axis in spec.status else None
+                if isinstance(start, int) and not isinstance(start, bool) and not 0 <= start < size:
+                    outside.append((("entities", kind, "status", axis, "initial"),
+                                    f"{axis} = {start} is outside the {width} x {height} grid (0 <= {axis} < {size})"))
+        return outside
 
     @property
     def vocabulary(self) -> Vocabulary:
@@ -323,7 +358,12 @@ def _check_declaration(scenario: Scenario, where: _Where) -> list[NormsimError]:
         except NormsimError as exc:
             problems += exc.flatten()
     problems += _check_behaviours(scenario, where)
+    problems += _check_engine(scenario, where)
+    if not problems:
+        problems += _check_static_values(scenario, where)
     problems += _check_norm_file(scenario, where)
+    if not problems:
+        problems += _check_costs(scenario)
     if not problems and scenario.judged_by_own_norms:  # metrics are defined on the file's own norms
         problems += _check_metrics(scenario, where)
     return problems
@@ -399,6 +439,93 @@ def _check_behaviours(scenario: Scenario, where: _Where) -> list[NormsimError]:
     return problems
 
 
+def _check_engine(scenario: Scenario, where: _Where) -> list[NormsimError]:
+    """``engine:`` names an installed world (as building it requires), so that ``validate`` agrees with ``rollout``."""
+    if scenario.engine is None:
+        return []
+    known = {point.name for point in entry_points(group=WORLDS)}
+    if scenario.engine in known:
+        return []
+    names = ", ".join(sorted(known)) or "none installed"
+    return [_error(("engine",), f"no world '{scenario.engine}' in the entry-point group {WORLDS} (installed: {names})"
+                               f"{hint(scenario.engine, known)}", where)]
+
+
+def _static_names(scenario: Scenario) -> dict[str, Any]:
+    """What counts and draw bounds see: ``params``, ``N`` and ``grid`` (as the engine gives them)."""
+    return {"params": dict(scenario.params), "N": scenario.objects,
+            "grid": {"width": scenario.grid.width, "height": scenario.grid.height}}
+
+
+def _static_value(scenario: Scenario, path: NodePath, value: Any) -> Any:
+    """A count or a draw's bound: the literal, or the expression's value (an overflow is its error)."""
+    if not isinstance(value, str):
+        return value
+    expression = scenario.expression(*path)
+    try:
+        return expression(_static_names(scenario))
+    except KeyError as missing:
+        raise expression.error(f"may only use params, N and grid here, not {missing}") from None
+
+
+def entity_counts(scenario: Scenario) -> dict[str, int]:
+    """Each kind's number of entities (literal or evaluated)."""
+    return {kind: int(_static_value(scenario, ("entities", kind, "count"), spec.count)) for kind, spec in scenario.entities.items()}
+
+
+def _check_static_values(scenario: Scenario, where: _Where) -> list[NormsimError]:
+    """Counts >= 1 and draws whose bounds are ordered and in range, evaluated now with N and params known."""
+    problems: list[NormsimError] = []
+    for kind, spec in scenario.entities.items():
+        at = ("entities", kind)
+        try:
+            count = _static_value(scenario, at + ("count",), spec.count)
+            if not 1 <= count <= MAX_COUNT:
+                problems.append(_error(at + ("count",), f"gives {count} entities with N = {scenario.objects}: "
+                                                        f"a kind has 1 to {MAX_COUNT:,}", where))
+            for name, status in spec.status.items():
+                problems += _check_draw(scenario, at + ("status", name, "initial"), status.initial, where)
+        except NormsimError as error:
+            problems += error.flatten()
+    return problems
+
+
+def _check_draw(scenario: Scenario, at: NodePath, draw: Any, where: _Where) -> list[NormsimError]:
+    values = {key: _static_value(scenario, at + key, bound) for key, bound in _draw_bounds(draw)}
+    if isinstance(draw, Bernoulli):
+        p = values[("bernoulli",)]
+        if not 0.0 <= p <= 1.0:
+            return [_error(at + ("bernoulli",), f"gives {p}: a probability must lie in [0, 1]", where)]
+    elif values:
+        name = "uniform_int" if isinstance(draw, UniformInt) else "uniform"
+        low, high = values[(name, 0)], values[(name, 1)]
+        if not low <= high:  # (NaN too)
+            return [_error(at + (name,), f"gives [{low}, {high}] with N = {scenario.objects}: a draw needs low <= high", where)]
+    return []
+
+
+def _check_costs(scenario: Scenario) -> list[NormsimError]:
+    """Every dynamic expression (the scenario's and its norms') within MAX_EXPRESSION_COST, with N and the counts known."""
+    counts = entity_counts(scenario)
+    compiled = [(scenario.expression(*path), options.get("kind")) for path, _, options in _expressions(scenario)
+                if not options.get("static")]
+    norm_set = scenario.load_norms()
+    for index, norm in enumerate(norm_set.norms):
+        for field in ("activation", "deactivation", "deadline"):
+            if norm.expression(field) is not None:
+                compiled.append((norm_set.compiled(index, field), norm.for_each))
+    problems = []
+    for expression, kind in compiled:
+        rows = counts.get(kind, 1) if kind is not None else 1
+        cost = expression.vector.cost(counts, rows) if expression.vector is not None else 0
+        if cost > MAX_EXPRESSION_COST:
+            sizes = ", ".join(f"{k}: {n}" for k, n in counts.items())
+            problems.append(expression.error(f"would compute ~{cost:,} values per evaluation with N = {scenario.objects} "
+                                             f"({sizes}), over the cost limit of {MAX_EXPRESSION_COST:,}: nest fewer "
+                                             f"macros or use fewer objects"))
+    return problems
+
+
 def _check_metrics(scenario: Scenario, where: _Where) -> list[NormsimError]:
     norms = {norm.id: norm for norm in scenario.load_norms().norms}
     problems = []
@@ -423,6 +550,11 @@ def _check_norm_file(scenario: Scenario, where: _Where) -> list[NormsimError]:
     except OSError:
         pass
     if not path.is_file():
+        try:
+            check_regular(path)
+        except FileRefused as refused:
+            if str(refused) != "no such file":  # a folder, a FIFO, a device: not "missing"
+                return [_error(("norms",), f"norm file {path}: {refused}", where)]
         where_from = f" (looked for next to the scenario file, {scenario.norms!r})" if not os.path.isabs(scenario.norms) else ""
         return [_error(("norms",), f"norm file {path} does not exist{where_from}", where)]
     try:
@@ -486,4 +618,9 @@ def _override_value(key: str, raw: Any) -> Any:
         parsed = parse_yaml(raw, file=OVERRIDE, empty_ok=True).data
     except NormsimError as exc:
         raise OntologyError(exc.message, file=OVERRIDE, field=f"--set {key}") from None
+    if isinstance(parsed, str) and _FLOAT.fullmatch(parsed.strip()):  # YAML 1.1 reads 1e308 as text; a number is meant
+        return float(parsed)
     return parsed
+
+
+_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")

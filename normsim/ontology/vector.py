@@ -23,8 +23,15 @@ Where it differs from CEL (documented choices, not accidents):
 - ``&&``, ``||`` and the macros short-circuit left to right: an error (an int division
   by zero) in a part whose value is needed raises, even where CEL's commutative logic
   would let the other side absorb it (CEL: ``1/0 == 1 || true`` is true; here it raises).
-- int64 overflow wraps around (two's complement) where CEL raises: checking every
-  array operation for overflow would cost more than the operation.
+- int64 overflow raises, as in CEL, but for every row an operation computes: also in a
+  branch of ``? :`` or a side of ``&&``/``||`` that a row does not need (so that int
+  arithmetic stays a plain numpy operation, with no row mask, and can be tabulated). An
+  overflow of constants (``9223372036854775807 + 1``) is an error at compile time.
+- Expressions are bounded: at most MAX_NESTING levels of parentheses, unary operators,
+  calls and ``? :`` inside each other, and a tree at most MAX_HEIGHT operators tall
+  (``a || b || ...`` with MAX_HEIGHT terms), so that neither parsing nor evaluation
+  recurses without bound. ``VectorExpression.cost`` estimates the values an evaluation
+  touches, for callers to bound with the list sizes known.
 - ``.5`` is rejected (write ``0.5``), though CEL's grammar accepts it.
 
 Row-valued inputs inside macros get one axis per enclosing macro, the innermost list's
@@ -34,6 +41,7 @@ the last axis. A row mask is passed down only into parts that can raise (int ``/
 """
 from __future__ import annotations
 
+import contextlib
 import difflib
 import enum
 import operator
@@ -45,7 +53,8 @@ import numpy as np
 
 __all__ = [
     "BOOL", "INT", "DOUBLE", "STRING", "ScalarType", "Object", "ListOf",
-    "VectorExpression", "compile_vector", "ExprError", "ExprEvaluationError",
+    "VectorExpression", "compile_vector", "check_nesting", "ExprError", "ExprEvaluationError", "ExprOverflowError",
+    "ExprTooDeep",
 ]
 
 
@@ -96,6 +105,18 @@ class ExprError(Exception):
 
 class ExprEvaluationError(ExprError):
     """A fault while evaluating (an int division by zero), at the operator's offset."""
+
+
+class ExprOverflowError(ExprEvaluationError):
+    """An int result outside int64 (CEL's ints are 64-bit and overflow is an error)."""
+
+
+class ExprTooDeep(ExprError):
+    """An expression nested deeper or taller than the parser and compiler allow."""
+
+
+MAX_NESTING = 32  # parentheses, unary operators, calls and ?: inside each other (the parser recurses per level)
+MAX_HEIGHT = 100  # operators on the longest path from the root (the compiler and evaluator recurse per level)
 
 
 # --------------------------------------------------------------------------- lexer
@@ -245,6 +266,15 @@ class _Node:
     args: tuple[_Node, ...] = ()
     type: ScalarType | None = None  # a literal's type
     target: _Node | None = None  # member's object, a method call's receiver
+    height: int = 1  # operators on the longest path down from here
+
+    def __post_init__(self) -> None:
+        below = [n.height for n in (*self.args, self.target) if n is not None]
+        if below:
+            object.__setattr__(self, "height", 1 + max(below))
+            if self.height > MAX_HEIGHT:
+                raise ExprTooDeep(f"expression nested more than {MAX_HEIGHT} deep (split it, or use a macro "
+                                  f"such as L.exists(v, ...))", self.offset)
 
 
 class _Parser:
@@ -253,6 +283,19 @@ class _Parser:
     def __init__(self, source: str) -> None:
         self.tokens = _tokens(source)
         self.at = 0
+        self.nesting = 0
+
+    @contextlib.contextmanager
+    def nested(self):
+        """One level deeper: refused past MAX_NESTING, before Python's own recursion limit."""
+        self.nesting += 1
+        if self.nesting > MAX_NESTING:
+            raise ExprTooDeep(f"expression nested more than {MAX_NESTING} deep (parentheses, unary operators, "
+                              f"calls and ? : inside each other)", self.token.offset)
+        try:
+            yield
+        finally:
+            self.nesting -= 1
 
     @property
     def token(self) -> _Token:
@@ -284,6 +327,10 @@ class _Parser:
         return node
 
     def expression(self) -> _Node:
+        with self.nested():
+            return self.conditional()
+
+    def conditional(self) -> _Node:
         node = self.binary(0)
         question = self.take("?")
         if question is None:
@@ -313,7 +360,8 @@ class _Parser:
             if self.tokens[self.at + 1].text not in (".", "["):
                 self.at += 1
                 return self.literal(literal, -literal.value, op.offset)
-        return _Node("unary", op.offset, op.text, (self.unary(),))
+        with self.nested():
+            return _Node("unary", op.offset, op.text, (self.unary(),))
 
     def member(self) -> _Node:
         node = self.primary()
@@ -400,32 +448,60 @@ def _needed(bad: Any, mask: Mask) -> bool:
     return bool(np.any(bad if mask is None else bad & mask))
 
 
-def _wrap(value: Any) -> Any:
-    """Python ints into int64, wrapping around as numpy arrays do."""
-    if type(value) is int and not _INT_MIN <= value <= _INT_MAX:
-        return (value - _INT_MIN) % 2**64 + _INT_MIN
+def _overflow(op: str, offset: int) -> ExprOverflowError:
+    return ExprOverflowError(f"int overflow in '{op}' (CEL ints are 64-bit: -2**63 .. 2**63 - 1)", offset)
+
+
+def _checked(value: int, op: str, offset: int) -> int:
+    if not _INT_MIN <= value <= _INT_MAX:
+        raise _overflow(op, offset)
     return value
 
 
-def _int_add(a: Any, b: Any) -> Any:
-    return _wrap(a + b)
+def _wrapped(op: str, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Where numpy's int64 result ``r = a op b`` wrapped around (two's complement)."""
+    if op == "+":
+        return ((a ^ r) & (b ^ r)) < 0
+    if op == "-":
+        return ((a ^ b) & (a ^ r)) < 0
+    divisor = np.where(b == 0, 1, b)  # a product divided by a non-zero factor gives the other one back, unless it wrapped
+    return ((b != 0) & (r // divisor != a)) | ((a == _INT_MIN) & (b == -1)) | ((b == _INT_MIN) & (a == -1))
 
 
-def _int_sub(a: Any, b: Any) -> Any:
-    return _wrap(a - b)
+_EXACT = {"+": operator.add, "-": operator.sub, "*": operator.mul}
 
 
-def _int_mul(a: Any, b: Any) -> Any:
-    return _wrap(a * b)
+def _int_arithmetic(op: str, offset: int) -> Callable[[Any, Any], Any]:
+    """CEL int ``+ - *``: exact, and an error where the result leaves int64."""
+    exact = _EXACT[op]
+
+    def compute(a: Any, b: Any) -> Any:
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
+            with np.errstate(all="ignore"):
+                r = exact(a, b)
+                if _wrapped(op, a, b, r).any():
+                    raise _overflow(op, offset)
+            return r
+        return _checked(exact(a, b), op, offset)
+
+    return compute
 
 
-def _int_neg(a: Any) -> Any:
-    return _wrap(-a)
+def _int_negator(offset: int) -> Callable[[Any], Any]:
+    def negate(a: Any) -> Any:
+        if isinstance(a, np.ndarray):
+            if (a == _INT_MIN).any():
+                raise _overflow("-", offset)
+            return -a
+        return _checked(-a, "-", offset)
+
+    return negate
 
 
-def _truncating_div(a: int, b: int) -> int:
+def _truncating_div(a: int, b: int, offset: int) -> int:
     q = abs(a) // abs(b)
-    return _wrap(q if (a < 0) == (b < 0) else -q)
+    return _checked(q if (a < 0) == (b < 0) else -q, "/", offset)
 
 
 def _remainder(a: int, b: int) -> int:
@@ -449,9 +525,11 @@ def _int_divider(offset: int, modulo: bool) -> Callable[[Any, Any, Mask], Any]:
                 raise ExprEvaluationError(f"integer {what} by zero", offset)
             return 0
         if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            if not modulo and np.any((np.asarray(a) == _INT_MIN) & (np.asarray(b) == -1)):
+                raise _overflow("/", offset)  # -2**63 / -1 is 2**63
             r = np.fmod(a, b)
             return r if modulo else (a - r) // b  # a - r is a multiple of b: exact
-        return _remainder(a, b) if modulo else _truncating_div(a, b)
+        return _remainder(a, b) if modulo else _truncating_div(a, b, offset)
 
     return divide
 
@@ -571,6 +649,8 @@ class _Scope:
     quiet: list[bool] = field(default_factory=lambda: [False])  # numpy may warn: silence it
     static: frozenset[tuple[str, str | None]] = frozenset()  # (name, field or None) the caller tabulates
     tabulate: Callable[[Runner], Runner] | None = None
+    lists: tuple[str, ...] = ()  # the lists of the enclosing macros, outermost first
+    terms: dict[tuple[str, ...], int] = field(default_factory=dict)  # subexpressions per enclosing lists (shared)
 
 
 def _constant(value: Any, type_: ScalarType) -> _Code:
@@ -583,6 +663,8 @@ def _folded(code: _Code, parts: tuple[_Code, ...]) -> _Code:
         return _marked(code, parts)
     try:
         return _constant(_py(code.run({}, None)), code.type)
+    except ExprOverflowError as error:  # constants that overflow: no value of any environment can save them
+        raise ExprError(error.message, error.offset) from None
     except ExprEvaluationError:
         return code
 
@@ -614,6 +696,7 @@ def _tabulated(code: _Code, scope: _Scope) -> _Code:
 
 
 def _compile(node: _Node, scope: _Scope) -> _Code:
+    scope.terms[scope.lists] = scope.terms.get(scope.lists, 0) + 1  # one value per row and element of those lists
     if node.kind == "lit":
         return _constant(node.value, node.type)
     if node.kind == "name":
@@ -792,7 +875,8 @@ def _method(node: _Node, scope: _Scope) -> _Code:
         raise ExprError(f"{method}() takes a variable name and a predicate: {method}(v, ...)", node.offset)
     list_name, variable = target.ref[0], args[0].value
     inner = _Scope(scope.types, {**scope.variables, variable: (scope.depth + 1, list_name, target.type.element)},
-                   scope.depth + 1, scope.names, scope.fields, scope.sized, scope.quiet)  # nothing static inside
+                   scope.depth + 1, scope.names, scope.fields, scope.sized, scope.quiet,  # nothing static inside
+                   lists=scope.lists + (list_name,), terms=scope.terms)
     pred = _value(args[1], inner)
     if pred.type != BOOL:
         raise ExprError(f"the predicate of {method}() must be a bool, got {pred.type}", _start(args[1]))
@@ -820,13 +904,12 @@ def _unary(node: _Node, scope: _Scope) -> _Code:
     else:
         if arg.type not in (INT, DOUBLE):
             raise ExprError(f"'-' needs an int or a double operand, got {arg.type}", node.offset)
-        negate = _int_neg if arg.type == INT else operator.neg
+        negate = _int_negator(node.offset) if arg.type == INT else operator.neg
         code = _Code(arg.type, lambda env, mask: negate(run(env, mask)), raises=arg.raises)
     return _folded(code, (arg,))
 
 
 _ARITHMETIC = {
-    ("+", INT): _int_add, ("-", INT): _int_sub, ("*", INT): _int_mul,
     ("+", DOUBLE): operator.add, ("-", DOUBLE): operator.sub, ("*", DOUBLE): operator.mul,
     ("/", DOUBLE): _double_div, ("+", STRING): _concat,
 }
@@ -856,7 +939,7 @@ def _binary(node: _Node, scope: _Scope) -> _Code:
         divide, lr, rr = _int_divider(node.offset, op == "%"), left.run, right.run
         code = _Code(INT, lambda env, mask: divide(lr(env, mask), rr(env, mask), mask), raises=True)
         return _folded(code, (left, right))
-    function = _ARITHMETIC.get((op, left.type))
+    function = _int_arithmetic(op, node.offset) if left.type == INT and op in _EXACT else _ARITHMETIC.get((op, left.type))
     if function is None:
         hint = " (% is for ints only)" if op == "%" else ""
         raise ExprError(f"'{op}' is not defined for {left.type} operands{hint}", node.offset)
@@ -957,6 +1040,18 @@ class VectorExpression:
     _quiet: bool = field(repr=False)  # needs numpy's floating-point warnings silenced
     _copy: bool = field(repr=False)  # a bare read: copy, so the result does not alias the input
     constant: bool = False  # its value depends on no name: the same for every environment
+    cost_terms: tuple[tuple[tuple[str, ...], int], ...] = ()  # (enclosing macros' lists, subexpressions) pairs
+
+    def cost(self, sizes: Mapping[str, int], rows: int = 1) -> int:
+        """About how many values one evaluation computes: for each subexpression, ``rows`` times the
+        sizes of the lists of the macros around it (``sizes``: list name -> its length)."""
+        total = 0
+        for lists, count in self.cost_terms:
+            values = rows * count
+            for name in lists:
+                values *= max(1, int(sizes.get(name, 1)))
+            total += values
+        return total
 
     def __post_init__(self) -> None:  # the result's numpy and Python types, looked up once (an Enum hashes in Python)
         object.__setattr__(self, "_dtype", np.dtype(_DTYPES[self.type]))
@@ -988,6 +1083,17 @@ class VectorExpression:
         if rows is None:
             return value
         return np.full(rows, value) if self.type is STRING else np.full(rows, value, dtype=dtype)
+
+
+def check_nesting(source: str) -> None:
+    """Raise ExprTooDeep when ``source`` nests deeper than MAX_NESTING or MAX_HEIGHT; other faults
+    are left to the compilers (``cel`` and ``compile_vector``), which report them in their words."""
+    try:
+        _Parser(source).parse()
+    except ExprTooDeep:
+        raise
+    except ExprError:
+        pass
 
 
 def compile_vector(source: str, types: Mapping[str, Type], static: Iterable[tuple[str, str | None]] = (),
@@ -1025,5 +1131,6 @@ def compile_vector(source: str, types: Mapping[str, Type], static: Iterable[tupl
         _quiet=scope.quiet[0],
         _copy=code.reads,
         constant=code.const is not _NOT_CONSTANT,
+        cost_terms=tuple(scope.terms.items()),
     )
 

@@ -144,6 +144,7 @@ class _Walker:
         self.positions = positions
         self.loader = loader
         self.count = 0
+        self.open: set[int] = set()  # the collections being walked: an alias to one of them is a loop
 
     def error(self, node: yaml.Node, message: str) -> OntologyError:
         return OntologyError(message, file=self.file, line=node.start_mark.line + 1, col=node.start_mark.column + 1)
@@ -158,11 +159,20 @@ class _Walker:
         value_pos = self.scalar_pos(node) if isinstance(node, yaml.ScalarNode) else _start(node)
         self.positions.values.setdefault(path, value_pos)
         self.positions.keys.setdefault(path, _start(key) if key is not None else value_pos)
+        if isinstance(node, yaml.ScalarNode):
+            return
+        if len(path) >= MAX_DEPTH:  # aliases nest what the text does not
+            raise self.error(node, f"collections nested more than {MAX_DEPTH} deep (aliases expanded)")
+        if id(node) in self.open:
+            raise self.error(node, "an alias refers to a collection that contains it (a recursive alias): "
+                                   "write the value out instead")
+        self.open.add(id(node))
         if isinstance(node, yaml.SequenceNode):
             for index, item in enumerate(node.value):
                 self.walk(item, path + (index,))
         elif isinstance(node, yaml.MappingNode):
             self.walk_mapping(node, path)
+        self.open.discard(id(node))
 
     def walk_mapping(self, node: yaml.MappingNode, path: NodePath) -> None:
         seen: set[tuple[str, str]] = set()

@@ -219,7 +219,7 @@ class NormEnv(ParallelEnv):
             return self.np_random.random(n) < bound(("bernoulli",), draw.bernoulli)
         if isinstance(draw, UniformInt):
             low, high = (int(bound(("uniform_int", i), v)) for i, v in enumerate(draw.uniform_int))
-            return self.np_random.integers(low, max(low, high) + 1, size=n)
+            return self.np_random.integers(low, max(low, high), size=n, endpoint=True)  # (high may be 2**63 - 1)
         low, high = (float(bound(("uniform", i), v)) for i, v in enumerate(draw.uniform))
         return self.np_random.uniform(low, max(low, high), size=n)
 
@@ -424,7 +424,13 @@ def _where(mask: np.ndarray, value: Any, old: np.ndarray) -> np.ndarray:
 
 
 def _probability(probability: CompiledExpression | float, scope: dict[str, Any], rows: int) -> Any:
-    return probability(scope, rows=rows) if isinstance(probability, CompiledExpression) else probability
+    if not isinstance(probability, CompiledExpression):
+        return probability
+    value = probability(scope, rows=rows)
+    bad = ~((value >= 0.0) & (value <= 1.0))  # NaN too
+    if np.any(bad):
+        raise probability.error(f"gives {np.asarray(value).reshape(-1)[np.flatnonzero(bad)[0]]}: a probability must lie in [0, 1]")
+    return value
 
 
 ExpressionAt = Callable[..., CompiledExpression]  # ``Scenario.expression``: a compiled expression by its place

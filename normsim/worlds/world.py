@@ -19,7 +19,7 @@ from normsim.ontology import CompiledExpression, Norm, NormSet, Scenario
 from normsim.ontology.entities import EntityKind
 from normsim.ontology.expressions import GRID_FIELDS, ROBOT_FIELDS
 from normsim.ontology.scenarios import ROBOT_MOVES
-from normsim.ontology.vector import compile_vector
+from normsim.ontology.vector import ExprError, compile_vector
 from normsim.worlds.tabular import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
 
 # Above this many cells x objects x actions a world would need gigabytes: refused before building.
@@ -136,8 +136,8 @@ class World:
             count = spec.count
         else:
             count = int(self.scenario.expression("entities", name, "count")(self.static_scope()))
-        if count < 0:
-            raise self.scenario.error(("entities", name, "count"), f"gives {count} entities: a count cannot be negative")
+        if count < 1:
+            raise self.scenario.error(("entities", name, "count"), f"gives {count} entities: a kind has at least 1")
         return count
 
     def static_scope(self) -> dict:
@@ -236,7 +236,11 @@ class World:
                 table = np.ascontiguousarray(table)
                 return lambda env, mask: table[env[CELL]]
 
-            held = self._tabulated[key] = (expr, replace(expr, vector=compile_vector(expr.source, expr.types, static, tabulate)))
+            try:  # the tables are computed here: an int overflow on some cell is this expression's fault
+                typed = compile_vector(expr.source, expr.types, static, tabulate)
+            except ExprError as exc:
+                raise expr.error(f"evaluation failed: {exc.message}") from None
+            held = self._tabulated[key] = (expr, replace(expr, vector=typed))
         return held[1]
 
     @cached_property
@@ -502,7 +506,7 @@ def _cells(sc: Scenario, name: str, spec: EntityKind, count: int, taken: set) ->
     grid = sc.grid
     free = [(x, y) for y in range(grid.height) for x in range(grid.width) if (x, y) not in taken]
     if count - len(listed) > len(free):
-        raise sc.error(("objects",), f"{count} {name} entities asked for, but the grid has only {len(listed) + len(free)} cells "
+        raise sc.error(("objects",) if spec.count == "N" else ("entities", name, "count"), f"{count} {name} entities asked for, but the grid has only {len(listed) + len(free)} cells "
                        f"for them (the others hold the robot's start, the goals and other entities)")
     order = np.random.default_rng(0).permutation(len(free))  # fixed: worlds are reproducible
     extra = [free[i] for i in order[: count - len(listed)]]
