@@ -242,12 +242,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     stray = sorted(set(hyperparameters) - set(args.learner))
     if stray:
         raise NormsimError(f"--hp for {', '.join(stray)}, which is not a --learner of this sweep", field="--hp")
+    from normsim.ontology.scenarios import check_world_limits, load_scenario
     from normsim.training import check_learner_settings
 
     for learner in dict.fromkeys(args.learner):  # an unknown learner or a bad value: said before the first job
         refused = check_learner_settings(learner, hyperparameters.get(learner, {}))
         if refused is not None:
             raise refused
+    for scenario in dict.fromkeys(args.scenario):  # so is a bad scenario file, at its FILE:LINE:COL
+        for objects in dict.fromkeys(args.objects):
+            check_world_limits(load_scenario(scenario, {"objects": objects}))
     unique = lambda values: list(dict.fromkeys(values))  # noqa: E731  (--seeds 0 0 is one seed)
     grid = Grid(scenarios=unique(args.scenario), learners=unique(args.learner), objects=unique(args.objects),
                 seeds=unique(args.seeds), demos=args.demos, iterations=args.iterations, eval_every=args.eval_every,

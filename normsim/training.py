@@ -21,6 +21,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -155,7 +156,9 @@ def _load_checkpoint(learner: Learner, path: Path) -> None:
         message = "no checkpoint to resume from" if str(error) == "no such file" else str(error)
         raise CheckpointError(message, file=str(path)) from None
     try:
-        state = torch.load(io.BytesIO(data), weights_only=True)  # no pickled code: tensors and plain data only
+        with warnings.catch_warnings():  # (torch warns about pickle protocols on stderr: the error below says it all)
+            warnings.simplefilter("ignore")
+            state = torch.load(io.BytesIO(data), weights_only=True)  # no pickled code: tensors and plain data only
     except pickle.UnpicklingError:  # (torch's advice, to load it with weights_only=False, is no advice for a stranger's file)
         raise CheckpointError("unreadable checkpoint: it holds objects other than tensors and plain data, which "
                               "normsim never loads", file=str(path)) from None

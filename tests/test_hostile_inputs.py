@@ -126,12 +126,13 @@ def test_1_fifo_checkpoint_is_refused_without_blocking(party, tmp_path):
 
 
 def test_13_unreadable_checkpoint_never_suggests_weights_only_false(party, tmp_path):
-    import torch
+    import pickle
 
     model = copy_model(party, tmp_path)
-    torch.save({"theta": Path("x")}, model / "checkpoint.pt")  # a pickled class: refused by weights_only
-    message = refused("evaluate", party["scenario"], "--model", model, "--episodes", 1)
-    assert "checkpoint.pt" in message and "weights_only" not in message
+    for content in (pickle.dumps({"theta": 1}), pickle.dumps(Path("x"))):  # torch: "Re-running with weights_only=False ..."
+        (model / "checkpoint.pt").write_bytes(content)
+        message = refused("evaluate", party["scenario"], "--model", model, "--episodes", 1)
+        assert "checkpoint.pt" in message and "weights_only" not in message and "tensors" in message
 
 
 # --- 2: self-referencing aliases --------------------------------------------------------------------
@@ -284,6 +285,8 @@ def test_7_count_zero_is_refused(party, tmp_path):
     assert "entities.guest.count" in refused("validate", path)
     assert "entities.guest.count" in refused("rollout", path, "--episodes", 1)
     assert "entities.guest.count" in refused("train", path, "--demos", party["demos"], "--out", tmp_path / "m")
+    assert "entities.guest.count" in refused("sweep", "--scenario", path, "--learner", "cnirl", "--out", tmp_path / "s")
+    assert not (tmp_path / "s").exists()
     path = party_file(tmp_path, {"    cells: [[1, 4]": "    count: N - 1\n    cells: [[1, 4]"})
     assert "entities.guest.count" in refused("validate", path)
 
@@ -359,7 +362,7 @@ def test_11_probability_out_of_range_at_run_time(tmp_path, probability):
     assert "entities.guest.policy[0].probability" in message and "[0, 1]" in message
 
 
-def test_11_string_probability_is_refused(tmp_path):
+def test_11_string_probability_stays_refused(tmp_path):
     path = party_file(tmp_path, {"        action: ask\n": "        action: ask\n        probability: \"'0.5'\"\n"})
     assert "probability" in refused("validate", path)
 
@@ -421,6 +424,19 @@ def test_15_validate_refuses_an_unknown_engine(tmp_path):
 def test_15_moving_entity_must_start_inside_the_grid(tmp_path):
     text = {"served: {type: bool}": "served: {type: bool}\n      x: {type: int, initial: 100}"}
     assert "entities.guest.status.x" in refused("validate", party_file(tmp_path, text))
+
+
+def test_15_rules_cannot_move_an_entity_off_the_grid(tmp_path):
+    moving = {"served: {type: bool}": "served: {type: bool}\n      x: {type: int, initial: 1}",
+              "      - set: {wants: \"action == 'ask' && !self.served\"}":
+              "      - set: {wants: \"action == 'ask' && !self.served\"}\n      - set: {x: REPLACE}"}
+    literal = {k: v.replace("REPLACE", "100") for k, v in moving.items()}
+    assert "entities.guest.rules[2].set.x" in refused("validate", party_file(tmp_path / "a", literal))
+    walking = {k: v.replace("REPLACE", '"self.x + 1"') for k, v in moving.items()}
+    path = party_file(tmp_path / "b", walking)
+    accepted("validate", path)
+    message = refused("rollout", path, "--episodes", 1)
+    assert "entities.guest.rules[2].set.x" in message and "off the 6 x 6 grid" in message
 
 
 @pytest.mark.parametrize("name", ["My-Kind", "in", "true", "int", "size"])

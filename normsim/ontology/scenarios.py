@@ -179,12 +179,15 @@ class Scenario(FrozenModel):
             for path, (x, y) in cells
             if not (0 <= x < width and 0 <= y < height)
         ]
-        for kind, spec in self.entities.items():  # a moving entity's literal start
-            for axis, size in zip(POSITION_FIELDS, (width, height)):
-                start = spec.status[axis].initial if axis in spec.status else None
-                if isinstance(start, int) and not isinstance(start, bool) and not 0 <= start < size:
-                    outside.append((("entities", kind, "status", axis, "initial"),
-                                    f"{axis} = {start} is outside the {width} x {height} grid (0 <= {axis} < {size})"))
+        for kind, spec in self.entities.items():  # a moving entity's literal start, and the literal cells rules move it to
+            places = [(("status", axis, "initial"), axis, spec.status[axis].initial) for axis in POSITION_FIELDS if axis in spec.status]
+            places += [(("rules", i, "set", axis), axis, rule.set[axis]) for i, rule in enumerate(spec.rules)
+                       for axis in POSITION_FIELDS if axis in rule.set]
+            for at, axis, value in places:
+                size = width if axis == "x" else height
+                if isinstance(value, int) and not isinstance(value, bool) and not 0 <= value < size:
+                    outside.append((("entities", kind) + at,
+                                    f"{axis} = {value} is outside the {width} x {height} grid (0 <= {axis} < {size})"))
         return outside
 
     @property
@@ -362,8 +365,6 @@ def _check_declaration(scenario: Scenario, where: _Where) -> list[NormsimError]:
     if not problems:
         problems += _check_static_values(scenario, where)
     problems += _check_norm_file(scenario, where)
-    if not problems:
-        problems += _check_costs(scenario)
     if not problems and scenario.judged_by_own_norms:  # metrics are defined on the file's own norms
         problems += _check_metrics(scenario, where)
     return problems
@@ -480,9 +481,9 @@ def _check_static_values(scenario: Scenario, where: _Where) -> list[NormsimError
         at = ("entities", kind)
         try:
             count = _static_value(scenario, at + ("count",), spec.count)
-            if not 1 <= count <= MAX_COUNT:
+            if count < 1:
                 problems.append(_error(at + ("count",), f"gives {count} entities with N = {scenario.objects}: "
-                                                        f"a kind has 1 to {MAX_COUNT:,}", where))
+                                                        f"a kind has at least 1", where))
             for name, status in spec.status.items():
                 problems += _check_draw(scenario, at + ("status", name, "initial"), status.initial, where)
         except NormsimError as error:
@@ -504,9 +505,21 @@ def _check_draw(scenario: Scenario, at: NodePath, draw: Any, where: _Where) -> l
     return []
 
 
-def _check_costs(scenario: Scenario) -> list[NormsimError]:
-    """Every dynamic expression (the scenario's and its norms') within MAX_EXPRESSION_COST, with N and the counts known."""
+def check_world_limits(scenario: Scenario) -> None:
+    """What a world of this scenario may not exceed, checked before it is built (the engine calls this):
+    each kind's count, and the cost of every dynamic expression with N and the counts known."""
     counts = entity_counts(scenario)
+    for kind, count in counts.items():
+        if count > MAX_COUNT:
+            raise scenario.error(("objects",) if scenario.entities[kind].count == "N" else ("entities", kind, "count"),
+                                 f"{count:,} {kind} entities, more than the {MAX_COUNT:,} of a kind")
+    problems = _check_costs(scenario, counts)
+    if problems:
+        raise OntologyError("expressions too costly", problems=problems)
+
+
+def _check_costs(scenario: Scenario, counts: dict[str, int]) -> list[NormsimError]:
+    """Every dynamic expression (the scenario's and its norms') within MAX_EXPRESSION_COST."""
     compiled = [(scenario.expression(*path), options.get("kind")) for path, _, options in _expressions(scenario)
                 if not options.get("static")]
     norm_set = scenario.load_norms()

@@ -234,15 +234,25 @@ class NormEnv(ParallelEnv):
                 mask = drawn if mask is None else mask & drawn
             if mask is not None and not np.count_nonzero(mask):  # (far cheaper than .any() on a few rows)
                 continue
-            new = [(name, expr(scope, rows=n) if expr is not None else value) for name, expr, value in sets]
-            for name, value in new:
+            new = [(name, expr(scope, rows=n) if expr is not None else value, expr) for name, expr, value in sets]
+            for name, value, expr in new:
                 old = fields[name]
                 if mask is not None:
                     value = _where(mask, value, old)
                 elif not isinstance(value, np.ndarray):  # a constant, everywhere
                     value = np.full(n, value)
                 fields[name] = value.astype(old.dtype, copy=False)
+                if name in ("x", "y") and expr is not None:  # (constants are checked when the scenario loads)
+                    self._on_grid(name, fields[name], expr)
             self._changed(layout.name)
+
+    def _on_grid(self, axis: str, values: np.ndarray, expr: CompiledExpression) -> None:
+        """A moving entity stays on the grid: a rule that moves one off it is an error at the rule."""
+        grid = self.world.scenario.grid
+        size = grid.width if axis == "x" else grid.height
+        off = np.flatnonzero((values < 0) | (values >= size))
+        if len(off):
+            raise expr.error(f"moves entity {off[0]} to {axis} = {values[off[0]]}, off the {grid.width} x {grid.height} grid")
 
     def scripted_action(self, agent: str) -> int:
         """The action the kind's scripted policy picks for ``agent`` now (all entities of a kind in one evaluation)."""

@@ -18,7 +18,7 @@ import numpy as np
 from normsim.ontology import CompiledExpression, Norm, NormSet, Scenario
 from normsim.ontology.entities import EntityKind
 from normsim.ontology.expressions import GRID_FIELDS, ROBOT_FIELDS
-from normsim.ontology.scenarios import ROBOT_MOVES
+from normsim.ontology.scenarios import ROBOT_MOVES, check_world_limits
 from normsim.ontology.vector import ExprError, compile_vector
 from normsim.worlds.tabular import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
 
@@ -92,6 +92,7 @@ class World:
     def __init__(self, scenario: Scenario):
         self.scenario = scenario
         self.norm_set: NormSet = scenario.load_norms()
+        check_world_limits(scenario)  # counts and expression costs, before anything of that size is made
         self.kinds = self._place_entities()
         self.entity_cells = np.concatenate([k.cells for k in self.kinds.values()]).astype(np.int64).reshape(-1, 2)
         self._check_size()
