@@ -499,18 +499,28 @@ def test_15_validate_norms_alone_says_names_were_not_checked(tmp_path):
 # --- 16: messages -------------------------------------------------------------------------------------
 
 
-def test_16_messages_name_the_real_fault(party, tmp_path):
+def test_16_uniform_int_with_a_float_bound_is_blamed_on_uniform_int(tmp_path):
     message = refused("validate", party_file(tmp_path, {'uniform_int: [0, "params.want_start_per_guest * N"]':
                                                           "uniform_int: [0, 2.5]"}))
     assert "uniform_int" in message and "bernoulli" not in message.lower(), message
-    big = party_file(tmp_path / "count", {"    cells: [[1, 4]": "    count: 100\n    beyond_listed: free\n    cells: [[1, 4]"})
+
+
+def test_16_too_large_count_is_blamed_on_count(tmp_path):
+    big = party_file(tmp_path, {"    cells: [[1, 4]": "    count: 100\n    beyond_listed: free\n    cells: [[1, 4]"})
     message = refused("rollout", big, "--episodes", 1)
-    assert "entities.guest.count" in message and "objects" not in message.split("entities.guest.count")[0], message
-    message = refused("rollout", party["scenario"], "--episodes", 1, "--set", "gamma=1e308")
-    assert "gamma" in message and "not a number" not in message and "number or a bool" not in message, message
+    assert "entities.guest.count" in message and ": objects:" not in message, message
+
+
+def test_16_exponent_numbers_in_set_are_numbers(party):
+    message = refused("rollout", party["scenario"], "--episodes", 1, "--set", "params.want_start_per_guest=1e308")
+    assert "number or a bool" not in message and "want_start_per_guest" in message, message
+    message = refused("rollout", party["scenario"], "--episodes", 1, "--set", "params.want_start_per_guest=1e999")
+    assert "finite" in message or "inf" in message, message
+
+
+def test_16_norm_file_that_is_no_regular_file_is_not_called_missing(party, tmp_path):
+    os.mkfifo(tmp_path / "fifo")
     for target in (tmp_path, tmp_path / "fifo", Path("/dev/zero")):
-        if target.name == "fifo":
-            os.mkfifo(target)
         message = refused("rollout", party["scenario"], "--episodes", 1, "--set", f"norms={target}", seconds=20)
         assert "does not exist" not in message and "not a regular file" in message, message
 

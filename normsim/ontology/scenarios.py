@@ -599,11 +599,27 @@ def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any], file: st
         container = data
         for part in path[:-1]:
             container = container[part]
+        try:
+            value = _as_param(path, container[path[-1]], value, key)
+        except NormsimError as exc:
+            problems += exc.flatten()
+            continue
         container[path[-1]] = value
         done.append(path)
     if problems:
         raise OntologyError("bad overrides", problems=problems)
     return done
+
+
+def _as_param(path: NodePath, old: Any, new: Any, key: str) -> Any:
+    """A parameter keeps the type the file gives it (expressions are typed by it): an int set to a
+    whole float (``1e3``) is that int, to any other float an error here rather than in some expression."""
+    int_param = len(path) == 2 and path[0] == "params" and isinstance(old, int) and not isinstance(old, bool)
+    if not int_param or not isinstance(new, float):
+        return new
+    if new.is_integer():
+        return int(new)
+    raise OntologyError(f"the file gives an int here; {new!r} is not one", file=OVERRIDE, field=f"--set {key}")
 
 
 def _override_path(data: Any, key: str, file: str) -> NodePath:
