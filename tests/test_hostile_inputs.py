@@ -156,6 +156,13 @@ def test_2_self_referencing_alias_in_files_and_options(party, tmp_path):
     assert not (tmp_path / "m").exists()
 
 
+def test_2_aliases_cannot_nest_past_the_depth_limit():
+    lines = ["l0: &l0 [x]"] + [f"l{i}: &l{i} [*l{i - 1}]" for i in range(1, 700)]
+    with pytest.raises(NormsimError) as caught, within(10):
+        parse_yaml("\n".join(lines), file="deep.yaml")
+    assert "deep" in caught.value.message
+
+
 def test_2_billion_laughs_is_still_refused():
     lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"] + [
         f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 8)]
@@ -349,6 +356,8 @@ def test_10_deeply_nested_model_json_is_refused(party, tmp_path):
     ({'uniform_int: [0, "params.want_start_per_guest * N"]': "uniform_int: [9, 2]"}, "uniform_int"),
     ({'uniform_int: [0, "params.want_start_per_guest * N"]': 'uniform_int: [9, "N"]'}, "uniform_int"),
     ({"served: {type: bool}": "served: {type: bool}\n      level: {type: float, initial: {uniform: [5.0, 1.0]}}"}, "uniform"),
+    ({"served: {type: bool}": "served: {type: bool}\n      level: {type: float, initial: {uniform: [0.0, \"1e308 * 10.0\"]}}"},
+     "uniform"),
 ])
 def test_11_out_of_range_draws_are_refused(tmp_path, replace, field):
     message = refused("validate", party_file(tmp_path, replace))

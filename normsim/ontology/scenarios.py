@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import os
 import re
 from collections.abc import Mapping
@@ -502,6 +503,8 @@ def _check_draw(scenario: Scenario, at: NodePath, draw: Any, where: _Where) -> l
         low, high = values[(name, 0)], values[(name, 1)]
         if not low <= high:  # (NaN too)
             return [_error(at + (name,), f"gives [{low}, {high}] with N = {scenario.objects}: a draw needs low <= high", where)]
+        if not (math.isfinite(low) and math.isfinite(high)):
+            return [_error(at + (name,), f"gives [{low}, {high}]: a draw needs finite bounds", where)]
     return []
 
 
