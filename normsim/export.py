@@ -219,7 +219,7 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     """Write the norm file a trained model amounts to (see the module docstring); atomically."""
     from normsim.files import write_atomic
     from normsim.ontology import dump_yaml
-    from normsim.ontology.norms import modality_sign
+    from normsim.core.problem import modality_sign
     from normsim.training import load_model, read_model_info
     from normsim.worlds import make_world
 
@@ -310,7 +310,7 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
     mixture weights and soft Q at expert_beta. Per-instance Q's are separable in their sanction, so
     each candidate is solved once (one batched soft VI) and the mixture is additive per norm."""
     from normsim.expert import norm_weights
-    from normsim.ontology.norms import modality_sign
+    from normsim.core.problem import modality_sign
     from normsim.planning import solve_q
 
     factors = 2.0 ** np.linspace(-3, 3, steps)

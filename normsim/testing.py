@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from normsim.demos import Demonstrations
+from normsim.core.demonstrations import Demonstrations
 from normsim.planning import DeterministicTransitions, boltzmann_policy, mixed_q, soft_value_iteration
-from normsim.worlds.tabular import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
+from normsim.core.problem import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
 
 MOVES = np.array([(1, 0), (-1, 0), (0, 1), (0, -1), (0, 0)], dtype=np.int64)
 ACTION_NAMES = ("right", "left", "up", "down", "stay")

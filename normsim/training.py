@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from normsim import provenance
-from normsim.demos import Demonstrations
+from normsim.core.demonstrations import Demonstrations, demonstration_problems
 from normsim.errors import CheckpointError, DemonstrationsError, NormsimError
 from normsim.evaluation.rollout import LearnerPolicy, rollout
 from normsim.files import FileRefused, folder_lock, lock_holder, read_regular, write_atomic
@@ -59,20 +59,7 @@ class TrainConfig:
 
 def check_demonstrations(demos: Demonstrations, world: World, source: str = "demonstrations") -> None:
     """Demonstrations must come from this scenario's shapes: a clear error instead of an index fault."""
-    mdp = world.mdp
-    problems = []
-    if not demos.n_steps:
-        problems.append(("states", f"no steps to learn from ({demos.n_episodes} episodes, all empty)"))
-    if demos.contexts.ndim != 2 or demos.contexts.shape[1] != world.context_size:
-        columns = demos.contexts.shape[1] if demos.contexts.ndim == 2 else demos.contexts.shape
-        problems.append(("contexts", f"{columns} context columns, the scenario has {world.context_size}"))
-    for key, size in (("states", mdp.n_states), ("actions", mdp.n_actions)):
-        values = getattr(demos, key)
-        if demos.n_steps and (values.min() < 0 or values.max() >= size):
-            bad = values.max() if values.max() >= size else values.min()
-            problems.append((key, f"{key[:-1]} {bad} outside the scenario's {size} {key}"))
-    if not problems and not mdp.valid[demos.states, demos.actions].all():  # (indices checked above)
-        problems.append(("actions", "some actions are invalid in their states: demonstrations of another scenario?"))
+    problems = demonstration_problems(demos, world.mdp, world.context_size)
     if problems:
         field, message = problems[0]
         origin = f"; these are demonstrations of {provenance.describe(demos.provenance)}" if demos.provenance else ""

@@ -19,7 +19,7 @@ from normsim.learners.maxent import MaxEntIRL
 from normsim.learners.mlirl import MLIRL
 from normsim.planning import boltzmann_policy, soft_value_iteration
 from normsim.worlds import make_world
-from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
+from normsim.core.problem import LearningProblem, RewardSpec, TabularMDP
 
 BASELINES = ("mlirl", "maxent", "birl")
 MOVES = np.array([(1, 0), (-1, 0), (0, 1), (0, -1), (0, 0)])

@@ -7,8 +7,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "normsim"
 
-# Known, owned elsewhere: cli's export-norms command calls normsim.export, which reuses cli's
-# helpers. Being removed by the data-safety work; delete this entry with that change.
+# Cycles accepted for now, each with the reason beside it (today: none).
 KNOWN_CYCLES: set[frozenset[str]] = set()  # none: a new cycle fails this test
 
 
@@ -101,3 +100,28 @@ def test_the_checker_sees_a_cycle_inside_a_function() -> None:
     assert strongly_connected(graph) == [{"a", "b", "c"}]
     # a function-level import is an edge: cli imports the training module only inside its commands
     assert "normsim.training" in import_graph()["normsim.cli"]
+
+
+# The learners' contract is the ground floor: a learner author reads it without the simulator.
+LEARNERS_MAY_IMPORT = ("normsim.core", "normsim.planning", "normsim.errors", "normsim.learners")
+
+
+def test_learners_import_only_the_ground_floor() -> None:
+    graph = import_graph()
+    outside = {(module, target) for module, targets in graph.items() if module.startswith("normsim.learners")
+               for target in targets if target != "normsim" and not target.startswith(LEARNERS_MAY_IMPORT)}
+    assert not outside, f"learners importing past core/planning/errors: {sorted(outside)}"
+    core = {(module, target) for module, targets in graph.items() if module.startswith("normsim.core")
+            for target in targets if not target.startswith("normsim.core")}
+    assert not core, f"normsim.core must import nothing of normsim: {sorted(core)}"
+
+
+def test_the_learner_interface_loads_no_simulator() -> None:
+    import subprocess
+    import sys
+
+    probe = ("import sys, normsim.learners.base; "
+             "print(sorted(m for m in sys.modules if m.startswith(('normsim.worlds', 'pettingzoo', 'normsim.ontology'))))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                          cwd=PACKAGE.parent, env={**__import__("os").environ, "PYTHONPATH": str(PACKAGE.parent)})
+    assert done.stdout.strip() == "[]", done.stdout

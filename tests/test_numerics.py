@@ -26,7 +26,7 @@ from normsim.learners.cnirl import CNIRL
 from normsim.planning import SolveRecord, boltzmann_log_probs, boltzmann_policy, mellowmax, soft_value_iteration
 from normsim.training import TrainConfig, train
 from normsim.worlds import make_world
-from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
+from normsim.core.problem import LearningProblem, RewardSpec, TabularMDP
 from small_world import SMALL_PARTY, ROOT, write_small_party
 from normsim.testing import make_synthetic
 

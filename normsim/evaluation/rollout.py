@@ -6,7 +6,7 @@ from typing import Any, Mapping, Protocol
 
 import numpy as np
 
-from normsim.demos import Demonstrations
+from normsim.core.demonstrations import Demonstrations
 from normsim.evaluation.metrics import judge, score
 from normsim.expert import NormExpert, NormMonitor
 from normsim.progress import progress as progress_bar

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from normsim.worlds.tabular import ActivationBlock, RewardSpec
+from normsim.core.problem import ActivationBlock, RewardSpec
 
 NONLINEARITIES = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
 ACTIVATIONS = ("joint", "per_entity")

@@ -72,12 +72,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from normsim.demos import Demonstrations
+from normsim.core.demonstrations import Demonstrations
 from normsim.errors import NormsimError
 from normsim.learners.base import Learner, demonstration_arrays
-from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
+from normsim.learners.state import check_optimizer_state, clone_tree, maybe_clone
 from normsim.planning import SolveRecord, SparseTransitions, boltzmann_policy, masked_logits
-from normsim.worlds.tabular import LearningProblem
+from normsim.core.problem import LearningProblem
 
 __all__ = ["AugmentedLearner", "AugmentedMDP", "ContextModel", "FactoredTransitions", "DEFAULT_MAX_STATES", "DEFAULT_MAX_BYTES",
            "REPRESENTATIONS", "estimate_context_model"]
@@ -472,8 +472,6 @@ class AugmentedLearner(Learner):
     context model), so a loaded learner can act without demonstrations.
     """
 
-    STATE_FORMAT: ClassVar[str]
-    STATE_VERSION: ClassVar[int] = 1
 
     def __init__(self, problem: LearningProblem, own: dict[str, Any], *, seed: int = 0, representation: str = "sparse",
                  pseudo_count: float = 1.0, max_states: int = DEFAULT_MAX_STATES,
@@ -584,12 +582,7 @@ class AugmentedLearner(Learner):
     def state_dict(self) -> dict:
         aug = self._require_aug()
         return {
-            "format": self.STATE_FORMAT,
-            "version": self.STATE_VERSION,
-            "learner": self.name,
-            "hyperparameters": dict(self.hyperparameters),
-            "seed": self.seed,
-            "iteration": self.iteration,
+            **self.envelope(),
             "generator": self._generator.get_state(),
             "context_model": {
                 "values": torch.as_tensor(aug.model.values).clone(),
@@ -600,10 +593,7 @@ class AugmentedLearner(Learner):
         }
 
     def load_state_dict(self, state: dict) -> None:
-        if state.get("format") != self.STATE_FORMAT or state.get("version") != self.STATE_VERSION:
-            raise ValueError(f"not a {self.STATE_FORMAT} v{self.STATE_VERSION} state "
-                             f"(format={state.get('format')!r}, version={state.get('version')!r})")
-        check_hyperparameters(state["hyperparameters"], self.hyperparameters)
+        self.open_envelope(state)
         cm = state["context_model"]
         model = ContextModel(cm["values"].numpy().astype(np.float32), cm["transitions"].numpy().astype(np.float64),
                              cm["counts"].numpy().astype(np.int64))
@@ -618,7 +608,6 @@ class AugmentedLearner(Learner):
             self.aug.check_budget(self.max_states, self.max_bytes)
             self._init_parameters()
         self._generator.set_state(state["generator"])
-        self.seed, self.iteration = int(state["seed"]), int(state["iteration"])
         self._load_learner_state(state)
         if self._demos is not None:
             self._index_demos()

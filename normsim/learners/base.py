@@ -22,8 +22,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from normsim.demos import Demonstrations
-from normsim.worlds.tabular import LearningProblem
+from normsim.core.demonstrations import Demonstrations, demonstration_problems
+from normsim.core.problem import LearningProblem
+from normsim.learners.state import check_hyperparameters
 
 ENTRY_POINT_GROUP = "normsim.learners"
 
@@ -34,6 +35,8 @@ class Learner(abc.ABC):
 
     name: ClassVar[str]
     description: ClassVar[str]  # one line, shown by `normsim learners`
+    state_format: ClassVar[str] = ""  # the checkpoint envelope's name, e.g. "normsim.cnirl" (see envelope())
+    state_version: ClassVar[int] = 1
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, **hyperparameters: Any) -> None:
         self.problem = problem
@@ -71,6 +74,22 @@ class Learner(abc.ABC):
     def load_state_dict(self, state: dict) -> None:
         """Restore what ``state_dict`` returned (on a learner built with the same problem and hyperparameters)."""
 
+    def envelope(self) -> dict:
+        """The part of every checkpoint that says what it is and where the run stood; ``state_dict`` adds its tensors."""
+        return {"format": self.state_format, "version": self.state_version, "learner": self.name,
+                "hyperparameters": {k: list(v) if isinstance(v, tuple) else v for k, v in self.hyperparameters.items()},
+                "seed": self.seed, "iteration": self.iteration}
+
+    def open_envelope(self, state: dict, saved_defaults: dict | None = None) -> None:
+        """Refuse a state of another learner, version or settings (``ValueError``), then restore seed and iteration.
+
+        ``saved_defaults``: settings that older checkpoints did not record, at the value they then had."""
+        if state.get("format") != self.state_format or state.get("version") != self.state_version:
+            raise ValueError(f"not a {self.state_format} v{self.state_version} state "
+                             f"(format={state.get('format')!r}, version={state.get('version')!r})")
+        check_hyperparameters({**(saved_defaults or {}), **state["hyperparameters"]}, self.hyperparameters)
+        self.seed, self.iteration = int(state["seed"]), int(state["iteration"])
+
     def rewards(self) -> np.ndarray:
         """``[K + 1, S]`` learned reward maps (for pictures)."""
         raise NotImplementedError(f"{type(self).__name__} has no per-norm reward maps")
@@ -81,18 +100,11 @@ class Learner(abc.ABC):
 
 
 def demonstration_arrays(problem: LearningProblem, demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
-    """The demonstrations' states and actions as int64, checked against the problem."""
-    mdp = problem.mdp
-    states = np.asarray(demos.states, dtype=np.int64)
-    actions = np.asarray(demos.actions, dtype=np.int64)
-    if states.size == 0:
-        raise ValueError("no demonstration steps to learn from")
-    if states.min() < 0 or states.max() >= mdp.n_states or actions.min() < 0 or actions.max() >= mdp.n_actions:
-        raise ValueError("demonstration states or actions out of range for this problem")
-    bad = ~mdp.valid[states, actions]
-    if bad.any():
-        raise ValueError(f"{int(bad.sum())} demonstration steps take an action that is invalid in their state")
-    return states, actions
+    """The demonstrations' states and actions as int64, checked against the problem (``ValueError`` if unusable)."""
+    problems = demonstration_problems(demos, problem.mdp, problem.context_size)
+    if problems:
+        raise ValueError(problems[0][1])
+    return np.asarray(demos.states, dtype=np.int64), np.asarray(demos.actions, dtype=np.int64)
 
 
 # --- registry ---------------------------------------------------------------------------

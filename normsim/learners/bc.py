@@ -20,19 +20,18 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from normsim.demos import Demonstrations
+from normsim.core.demonstrations import Demonstrations
 from normsim.learners.base import Learner, demonstration_arrays
-from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree
-from normsim.worlds.tabular import LearningProblem
+from normsim.learners.state import check_optimizer_state, clone_tree
+from normsim.core.problem import LearningProblem
 
-STATE_FORMAT = "normsim.bc"
-STATE_VERSION = 1
 ENCODINGS = ("onehot", "xy", "both")
 
 
 class BehaviouralCloning(Learner):
     name: ClassVar[str] = "bc"
     description: ClassVar[str] = "Context-conditioned behavioural cloning: an MLP on (state, activation features) -> masked action logits"
+    state_format: ClassVar[str] = "normsim.bc"
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, hidden: tuple[int, ...] = (64, 64),
                  lr: float = 3e-3, l2: float = 1e-5, batch_size: int = 512, state_encoding: str = "both") -> None:
@@ -121,9 +120,7 @@ class BehaviouralCloning(Learner):
     # --- checkpoints: tensors and plain data only (torch.load(weights_only=True)) ----------
     def state_dict(self) -> dict:
         return {
-            "format": STATE_FORMAT, "version": STATE_VERSION, "learner": self.name,
-            "hyperparameters": _plain(self.hyperparameters),
-            "seed": self.seed, "iteration": self.iteration,
+            **self.envelope(),
             "net": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
             "optimizer": clone_tree(self._optimizer.state_dict()),
             "generator": self._generator.get_state(),
@@ -131,16 +128,9 @@ class BehaviouralCloning(Learner):
         }
 
     def load_state_dict(self, state: dict) -> None:
-        if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
-            raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r})")
-        check_hyperparameters(state["hyperparameters"], self.hyperparameters)
+        self.open_envelope(state)
         self.net.load_state_dict(state["net"])
         check_optimizer_state(self._optimizer, state["optimizer"])
         self._optimizer.load_state_dict(state["optimizer"])
         self._generator.set_state(state["generator"])
-        self.seed, self.iteration = int(state["seed"]), int(state["iteration"])
         self._mean, self._std, self._fitted = state["mean"].clone(), state["std"].clone(), bool(state["fitted"])
-
-
-def _plain(h: dict[str, Any]) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in h.items()}

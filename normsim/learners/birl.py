@@ -40,7 +40,7 @@ import torch
 from torch import Tensor
 
 from normsim.learners.augmented import AugmentedLearner
-from normsim.worlds.tabular import LearningProblem
+from normsim.core.problem import LearningProblem
 
 _PRIORS = ("uniform", "gaussian")
 _ESTIMATES = ("map", "mean")
@@ -49,7 +49,7 @@ _ESTIMATES = ("map", "mean")
 class BIRL(AugmentedLearner):
     name: ClassVar[str] = "birl"
     description: ClassVar[str] = "Bayesian IRL (PolicyWalk MCMC with policy iteration) on the context-augmented MDP"
-    STATE_FORMAT: ClassVar[str] = "normsim.birl"
+    state_format: ClassVar[str] = "normsim.birl"
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, delta: float = 0.5, r_max: float = 4.0,
                  prior: str = "uniform", prior_std: float = 2.0, estimate: str = "map", proposals_per_step: int = 1, init: str = "random",

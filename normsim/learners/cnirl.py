@@ -62,17 +62,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from normsim.demos import Demonstrations
+from normsim.core.demonstrations import Demonstrations
 from normsim.learners.activation import ACTIVATIONS, NONLINEARITIES, EntityActivation, mlp, mlp_T, tied_moments
 from normsim.learners.base import Learner, demonstration_arrays
-from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
-from normsim.ontology.norms import modality_sign
+from normsim.learners.state import check_optimizer_state, clone_tree, maybe_clone
+from normsim.core.problem import modality_sign
 from normsim.planning import DeterministicTransitions, SolveRecord, masked_logits, mixed_q_T, soft_value_iteration, step_index
-from normsim.worlds.tabular import LearningProblem
+from normsim.core.problem import LearningProblem
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
-STATE_FORMAT = "normsim.cnirl"
-STATE_VERSION = 1
 
 
 def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
@@ -104,6 +102,7 @@ def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
 class CNIRL(Learner):
     name: ClassVar[str] = "cnirl"
     description: ClassVar[str] = "Context-sensitive norm IRL: K+1 linear rewards, an MLP activation over them, one batched soft VI per step"
+    state_format: ClassVar[str] = "normsim.cnirl"
 
     def __init__(
         self,
@@ -347,12 +346,7 @@ class CNIRL(Learner):
     def state_dict(self) -> dict:
         clone = maybe_clone
         return {
-            "format": STATE_FORMAT,
-            "version": STATE_VERSION,
-            "learner": self.name,
-            "hyperparameters": dict(self.hyperparameters),
-            "seed": self.seed,
-            "iteration": self.iteration,
+            **self.envelope(),
             "theta": clone(self.theta),
             "alpha": {k: clone(v) for k, v in self.alpha.state_dict().items()},
             "optimizer": clone_tree(self._optimizer.state_dict()),
@@ -365,10 +359,8 @@ class CNIRL(Learner):
         }
 
     def load_state_dict(self, state: dict) -> None:
-        if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
-            raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r}, version={state.get('version')!r})")
         # Checkpoints from before minibatches and activation choices: the full batch, the joint network.
-        check_hyperparameters({"batch_size": None, "activation": "joint", **state["hyperparameters"]}, self.hyperparameters)
+        self.open_envelope(state, saved_defaults={"batch_size": None, "activation": "joint"})
         if tuple(state["theta"].shape) != tuple(self.theta.shape):
             raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit this problem's {tuple(self.theta.shape)}")
         check_optimizer_state(self._optimizer, state["optimizer"])  # before anything is changed
@@ -377,7 +369,6 @@ class CNIRL(Learner):
         self.alpha.load_state_dict(state["alpha"])
         self._optimizer.load_state_dict(state["optimizer"])
         self._generator.set_state(state["generator"])
-        self.seed, self.iteration = int(state["seed"]), int(state["iteration"])
         self._input_mean, self._input_std = state["input_mean"].clone(), state["input_std"].clone()
         self._normaliser_fitted = bool(state["normaliser_fitted"])
         warm = state["warm_start"]

@@ -36,13 +36,13 @@ from torch import Tensor
 
 from normsim.learners.augmented import LinearContextRewardLearner
 from normsim.planning import SolveRecord, boltzmann_policy, soft_value_iteration
-from normsim.worlds.tabular import LearningProblem
+from normsim.core.problem import LearningProblem
 
 
 class MaxEntIRL(LinearContextRewardLearner):
     name: ClassVar[str] = "maxent"
     description: ClassVar[str] = "MaxEnt-style IRL on the context-augmented MDP (stationary discounted policy, feature matching, one reward per context)"
-    STATE_FORMAT: ClassVar[str] = "normsim.maxent"
+    state_format: ClassVar[str] = "normsim.maxent"
 
     def __init__(self, problem: LearningProblem, *, horizon: int | None = None, discount_visitation: bool = False,
                  **hyperparameters: Any) -> None:

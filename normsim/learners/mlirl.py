@@ -16,13 +16,13 @@ from torch import Tensor
 
 from normsim.learners.augmented import LinearContextRewardLearner
 from normsim.planning import SolveRecord, soft_value_iteration
-from normsim.worlds.tabular import LearningProblem
+from normsim.core.problem import LearningProblem
 
 
 class MLIRL(LinearContextRewardLearner):
     name: ClassVar[str] = "mlirl"
     description: ClassVar[str] = "Maximum-likelihood IRL on the context-augmented MDP (one linear reward per context)"
-    STATE_FORMAT: ClassVar[str] = "normsim.mlirl"
+    state_format: ClassVar[str] = "normsim.mlirl"
 
     def __init__(self, problem: LearningProblem, **hyperparameters: Any) -> None:
         super().__init__(problem, {}, **hyperparameters)

@@ -10,20 +10,14 @@ from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from normsim.core.problem import SHORT_MODALITY, modality_sign
 from normsim.errors import NormsimError, OntologyError
 from normsim.ontology.expressions import CompiledExpression, Vocabulary, compile_expression, hint
 from normsim.ontology.yamlio import NodePath, PositionMap, YamlDoc, load_yaml
 
 Modality = Literal["obligation", "prohibition", "permission"]
 MODALITIES: tuple[str, ...] = get_args(Modality)
-_SHORT_MODALITY = {"O": "obligation", "F": "prohibition", "P": "permission"}
-_SIGN = {"obligation": 1, "prohibition": -1, "permission": 0}
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
-
-
-def modality_sign(modality: str) -> int:
-    """The sign a modality gives its sanction: +1 obligation, -1 prohibition, 0 permission (long or short name)."""
-    return _SIGN[_SHORT_MODALITY.get(modality, modality)]
 
 
 # Expression fields of a norm: (static, result types). Static ones are evaluated once per robot cell.
@@ -107,7 +101,7 @@ class Norm(FrozenModel):
     @field_validator("modality", mode="before")
     @classmethod
     def _long_modality(cls, value: Any) -> Any:
-        value = _SHORT_MODALITY.get(value, value) if isinstance(value, str) else value
+        value = SHORT_MODALITY.get(value, value) if isinstance(value, str) else value
         if value not in MODALITIES:
             raise ValueError(f"unknown modality {value!r} (expected obligation, prohibition, permission, or O, F, P)")
         return value

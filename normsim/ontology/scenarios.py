@@ -271,7 +271,7 @@ def _display(path: Path) -> str:
 def scenario_from_doc(doc: YamlDoc, overrides: Mapping[str, Any] | None = None) -> Scenario:
     if not isinstance(doc.data, dict):
         line, col = doc.positions.locate(())
-        raise OntologyError("a scenario file is a mapping with a `world:`", file=doc.file, line=line, col=col)
+        raise OntologyError("a scenario file is a mapping of keys (`name:`, `grid:`, `entities:`, ...)", file=doc.file, line=line, col=col)
     data = copy.deepcopy(doc.data)
     where = _Where(doc.file, doc.positions, apply_overrides(data, overrides or {}, doc.file))
     try:
@@ -438,7 +438,7 @@ def _error(path: NodePath, message: str, where: _Where) -> OntologyError:
 
 
 def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any], file: str) -> list[NodePath]:
-    """Set dotted keys (``humans.guest.want_duration``) in ``data``; the paths set, for error positions.
+    """Set dotted keys (``params.want_duration``, ``entities.guest.count``) in ``data``; the paths set, for error positions.
 
     A string value is read as a YAML scalar or flow collection (``"[1, 2]"`` is a list).
     """

@@ -8,7 +8,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from normsim.ontology import Scenario, load_scenario
 from normsim.worlds.env import ROBOT, NormEnv, ScriptedPolicy
-from normsim.worlds.tabular import LearningProblem, RewardSpec, TabularMDP
+from normsim.core.problem import LearningProblem, RewardSpec, TabularMDP
 from normsim.worlds.world import KindLayout, NormInstance, World
 
 

@@ -20,7 +20,7 @@ from normsim.ontology.entities import EntityKind
 from normsim.ontology.expressions import GRID_FIELDS, ROBOT_FIELDS
 from normsim.ontology.scenarios import ROBOT_MOVES
 from normsim.ontology.vector import compile_vector
-from normsim.worlds.tabular import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
+from normsim.core.problem import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
 
 # Above this many cells x objects x actions a world would need gigabytes: refused before building.
 MAX_WORLD_SIZE = 20_000_000

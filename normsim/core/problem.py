@@ -1,8 +1,8 @@
-"""The tabular view of a world: what every planner and learner reads.
+"""The learning problem: what every planner and learner reads of a world, and nothing of its simulation.
 
 A world exposes its robot's domain MDP once (states are robot cells, context
 excluded) and a pure function from (state, context) to the activation
-network's input, so that no learner re-derives geometry.
+network's input, so that no learner re-derives geometry. Imports only numpy.
 """
 from __future__ import annotations
 
@@ -41,6 +41,15 @@ class TabularMDP:
     @property
     def n_features(self) -> int:
         return self.features.shape[1]
+
+
+MODALITY_SIGN = {"obligation": 1, "prohibition": -1, "permission": 0}
+SHORT_MODALITY = {"O": "obligation", "F": "prohibition", "P": "permission"}
+
+
+def modality_sign(modality: str) -> int:
+    """The sign a modality gives its sanction: +1 obligation, -1 prohibition, 0 permission (long or short name)."""
+    return MODALITY_SIGN[SHORT_MODALITY.get(modality, modality)]
 
 
 @dataclass(frozen=True)
