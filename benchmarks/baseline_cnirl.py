@@ -56,7 +56,7 @@ from normsim.demos import Demonstrations
 from normsim.learners.base import Learner, demonstration_arrays
 from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
 from normsim.ontology.norms import modality_sign
-from normsim.worlds.tabular import LearningProblem
+from normsim.core.problem import LearningProblem
 
 
 def _baseline_planning():

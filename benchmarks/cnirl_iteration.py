@@ -41,7 +41,7 @@ from normsim.demos import Demonstrations
 from normsim.files import write_atomic
 from normsim.learners.cnirl import CNIRL
 from normsim.testing import make_synthetic  # the generator shared with the tests
-from normsim.worlds.tabular import LearningProblem
+from normsim.core.problem import LearningProblem
 
 OUTPUT = ROOT / "benchmarks" / "results" / "cnirl_iteration.json"
 
