@@ -2,14 +2,15 @@
 
     python benchmarks/cnirl_scale.py [--scenarios cocktail_party marathon] [--objects 1 2 5 10 20 50]
         [--demos 200] [--iterations 15] [--warmup 5] [--batch-size 1024] [--rounds 1] [--demos-dir DIR]
+        [--baseline REF]
 
 Per scenario and number of objects: ``make_world``, 200 expert demonstrations
-(``rollout(record=True)``, seed 0; ``--demos-dir`` caches them as .npz), and four learners
+(``rollout(record=True)``, seed 0; ``--demos-dir`` caches them as .npz), and three learners
 side by side in this one process, stepped in turn so that a shared machine slows all alike:
 
-* ``baseline``: today's CNIRL (``benchmarks/baseline_cnirl.py``, a verbatim copy of
-  normsim/learners/cnirl.py before minibatches, on its own copy of today's planning module,
-  ``baseline_planning.py``): the full batch every iteration;
+* ``baseline`` (with ``--baseline REF``): CNIRL with its defaults as the git commit REF has it,
+  timed on the same demonstrations in a process of its own over a ``git worktree`` of REF (no
+  frozen copy of old code is kept here), right after this code's learners at the same size;
 * ``full_batch``: ``normsim.learners.cnirl.CNIRL()`` with its defaults, the same settings on
   today's code (the speed-up of the iteration itself);
 * ``minibatch``: ``normsim.learners.cnirl.CNIRL(batch_size=B)``: B demonstration steps drawn
@@ -30,12 +31,15 @@ cnirl_scale.png (log-log).
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import contextlib
 import itertools
 import json
+import os
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -58,33 +62,64 @@ RESULTS = ROOT / "benchmarks" / "results"
 LEARNERS = ("baseline", "full_batch", "minibatch", "per_entity")
 
 
-def baseline_class() -> type:
-    """Today's CNIRL, loaded from its copy beside this script."""
-    spec = importlib.util.spec_from_file_location("baseline_cnirl", Path(__file__).with_name("baseline_cnirl.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module.CNIRL
+# Run in the baseline checkout's own interpreter state: only the public API every version has.
+BASELINE_STEP = """
+import json, statistics, sys, time, torch
+torch.set_num_threads({threads})
+from normsim.demos import load_demonstrations
+from normsim.learners.cnirl import CNIRL
+from normsim.worlds import make_world
+learner = CNIRL(make_world({scenario!r}, objects={objects}).problem(), seed=0)
+learner.setup(load_demonstrations({demos!r}))
+for _ in range({warmup}):
+    learner.train_step()
+seconds = []
+for _ in range({iterations}):
+    start = time.perf_counter()
+    learner.train_step()
+    seconds.append(time.perf_counter() - start)
+print(json.dumps(seconds))
+"""
 
 
-def demonstrations(scenario: str, objects: int, n_demos: int, cache: Path | None) -> Demonstrations:
-    path = None if cache is None else cache / f"{scenario}_{objects}_{n_demos}.npz"
-    if path is not None and path.exists():
-        return load_demonstrations(path)
+@contextlib.contextmanager
+def checkout(ref: str) -> Any:
+    """A detached ``git worktree`` of ``ref`` in a temporary folder, removed afterwards."""
+    with tempfile.TemporaryDirectory(prefix="normsim-baseline-") as tmp:
+        folder = Path(tmp) / "checkout"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "--quiet", str(folder), ref],
+                       check=True, capture_output=True, text=True)
+        try:
+            yield folder
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(folder)], capture_output=True)
+
+
+def baseline_seconds(code: Path, scenario: str, objects: int, demos: Path, args: argparse.Namespace) -> list[float]:
+    script = BASELINE_STEP.format(threads=args.threads, scenario=scenario, objects=objects, demos=str(demos),
+                                  warmup=args.warmup, iterations=args.iterations)
+    env = {**os.environ, "PYTHONPATH": str(code), "OMP_NUM_THREADS": str(args.threads)}
+    done = subprocess.run([sys.executable, "-c", script], env=env, cwd=code, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def demonstrations(scenario: str, objects: int, n_demos: int, cache: Path) -> tuple[Demonstrations, Path]:
+    path = cache / f"{scenario}_{objects}_{n_demos}.npz"
+    if path.exists():
+        return load_demonstrations(path), path
     demos = rollout(make_world(scenario, objects=objects), episodes=n_demos, seed=0, record=True).demos
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        save_demonstrations(demos, path)
-    return demos
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_demonstrations(demos, path)
+    return demos, path
 
 
 class Split:
     """Seconds spent in the planning functions and the activation network while it is the active clock."""
 
-    def __init__(self, *modules: Any) -> None:
+    def __init__(self, module: Any) -> None:
         self.active: dict[str, float] | None = None
-        for module in modules:  # normsim.planning, and the baseline's copy of it
-            for name in ("_soft_forward", "_soft_adjoint"):
-                setattr(module, name, self._timed(getattr(module, name), "planning"))
+        for name in ("_soft_forward", "_soft_adjoint"):
+            setattr(module, name, self._timed(getattr(module, name), "planning"))
 
     def _timed(self, f: Callable, key: str) -> Callable:
         def timed(*args: Any, **kwargs: Any) -> Any:
@@ -100,11 +135,10 @@ class Split:
         learner._activation_T = self._timed(learner._activation_T, "activation")
 
 
-def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split, Baseline: type) -> list[dict]:
+def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split, baseline: Path | None) -> list[dict]:
     world = make_world(scenario, objects=objects)
-    demos = demonstrations(scenario, objects, args.demos, args.demos_dir)
-    learners = {"baseline": Baseline(world.problem(), seed=0),
-                "full_batch": CNIRL(world.problem(), seed=0),
+    demos, demos_path = demonstrations(scenario, objects, args.demos, args.demos_dir)
+    learners = {"full_batch": CNIRL(world.problem(), seed=0),
                 "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size),
                 "per_entity": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="per_entity",
                                     structured=True)}
@@ -137,6 +171,12 @@ def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split,
             "rest_seconds": max(statistics.median(totals) - parts["planning"] - parts["activation"], 0.0),
         })
         print(json.dumps(rows[-1]), flush=True)
+    if baseline is not None:
+        totals = baseline_seconds(baseline, scenario, objects, demos_path, args)
+        rows.append({**rows[0], "learner": "baseline", "seconds_per_iteration": statistics.median(totals),
+                     "mean_seconds": sum(totals) / len(totals), "planning_seconds": None, "activation_seconds": None,
+                     "rest_seconds": None, "ref": args.baseline})
+        print(json.dumps(rows[-1]), flush=True)
     return rows
 
 
@@ -145,8 +185,8 @@ def median_rows(rounds: list[list[dict]]) -> list[dict]:
     groups: dict[tuple, list[dict]] = {}
     for row in itertools.chain.from_iterable(rounds):
         groups.setdefault((row["scenario"], row["objects"], row["learner"]), []).append(row)
-    return [{**runs[0], **{key: statistics.median(r[key] for r in runs) for key in runs[0] if key.endswith("seconds")
-                           or key == "seconds_per_iteration"},
+    return [{**runs[0], **{key: statistics.median(r[key] for r in runs) for key in runs[0]
+                           if (key.endswith("seconds") or key == "seconds_per_iteration") and runs[0][key] is not None},
              "rounds_seconds": [r["seconds_per_iteration"] for r in runs]} for runs in groups.values()]
 
 
@@ -175,7 +215,7 @@ def plot(rows: list[dict], path: Path, batch_size: int) -> None:
     scenarios = sorted({r["scenario"] for r in rows})
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4.2), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios):
-        labels = {"baseline": "full batch (today's)", "full_batch": "full batch", "minibatch": f"batch_size={batch_size}",
+        labels = {"baseline": "CNIRL at --baseline REF", "full_batch": "full batch", "minibatch": f"batch_size={batch_size}",
                   "per_entity": f"batch_size={batch_size}, per_entity"}
         for learner, style in zip(LEARNERS, ("o--", "x-", "s-", "^-")):
             pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
@@ -216,7 +256,8 @@ def main() -> None:
     parser.add_argument("--batch-size", type=count(1), default=1024)
     parser.add_argument("--rounds", type=count(1), default=1, help="sweeps over the sizes; figures are medians over them")
     parser.add_argument("--threads", type=count(1), default=1)
-    parser.add_argument("--demos-dir", type=Path, default=None)
+    parser.add_argument("--demos-dir", type=Path, default=None, help="where the demonstrations are cached (default: a temporary folder)")
+    parser.add_argument("--baseline", default=None, metavar="REF", help="a git commit to time CNIRL's defaults of, side by side")
     parser.add_argument("--out", type=Path, default=RESULTS / "cnirl_scale.json")
     args = parser.parse_args()
     try:  # bad scenarios and output paths are refused before any work
@@ -229,8 +270,19 @@ def main() -> None:
     if args.demos_dir is not None:
         refuse_bad_output(parser, "--demos-dir", args.demos_dir, check_output_folder)
     torch.set_num_threads(args.threads)
-    Baseline = baseline_class()
-    split = Split(planning, sys.modules["baseline_planning"])  # registered by baseline_cnirl.py
+    with contextlib.ExitStack() as stack:
+        if args.demos_dir is None:
+            args.demos_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="normsim-demos-")))
+        baseline = None
+        if args.baseline is not None:
+            try:
+                baseline = stack.enter_context(checkout(args.baseline))
+            except subprocess.CalledProcessError as error:
+                parser.error(f"--baseline {args.baseline}: not a commit of this repository ({error.stderr.strip()[:200]})")
+        run(parser, args, Split(planning), baseline)
+
+
+def run(parser: argparse.ArgumentParser, args: argparse.Namespace, split: Split, baseline: Path | None) -> None:
     sizes = [(scenario, objects) for scenario in args.scenarios for objects in args.objects]
     refused: list[dict] = []
     rounds: list[list[dict]] = []
@@ -238,7 +290,7 @@ def main() -> None:
         rounds.append([])
         for scenario, objects in sizes:
             try:
-                rounds[-1] += measure(scenario, objects, args, split, Baseline)
+                rounds[-1] += measure(scenario, objects, args, split, baseline)
             except NormsimError as error:  # a size the world refuses (e.g. more locations than cells) is reported, not fatal
                 refused.append({"scenario": scenario, "objects": objects, "error": f"{type(error).__name__}: {error}"})
                 print(json.dumps(refused[-1]), flush=True)
@@ -253,7 +305,7 @@ def main() -> None:
         "machine": {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
                     "threads": args.threads},
         "demonstrations": args.demos, "iterations": args.iterations, "warmup": args.warmup, "batch_size": args.batch_size,
-        "rounds": args.rounds,
+        "rounds": args.rounds, "baseline": args.baseline,
         "ratios": ratios(measured), "rows": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-import normsim.planning
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -91,21 +89,25 @@ def test_scale_benchmark_refuses_bad_input(monkeypatch, capsys, args, message) -
     assert message in capsys.readouterr().err.strip().splitlines()[-1]
 
 
-def test_scale_benchmark_times_todays_learner_on_todays_planning(monkeypatch, tmp_path) -> None:
-    """The baseline runs on its own copy of today's planning (so that it does not speed up with
-    normsim.planning), its planning time is measured as the new learners' is, and rounds merge
-    into one row per learner and size."""
+def test_scale_benchmark_times_a_baseline_checkout_beside_todays_learners(monkeypatch, tmp_path) -> None:
+    """``--baseline REF`` times CNIRL as a git commit has it, in a process over a worktree of that commit (no
+    frozen copy of old code); planning time is measured for today's learners, and rounds merge into one row
+    per learner and size."""
     out = tmp_path / "scale.json"
     assert run(load("cnirl_scale"), monkeypatch, "--scenarios", "cocktail_party", "--objects", "1", "--demos", "3",
-               "--iterations", "2", "--warmup", "1", "--rounds", "2", "--out", str(out)) == 0
+               "--iterations", "2", "--warmup", "1", "--rounds", "2", "--baseline", "HEAD", "--out", str(out)) == 0
     result = json.loads(out.read_text())
     rows = {row["learner"]: row for row in result["rows"]}
     assert set(rows) == {"baseline", "full_batch", "minibatch", "per_entity"} and len(result["rows"]) == 4
-    assert all(row["planning_seconds"] > 0 for row in rows.values())
+    assert all(rows[name]["planning_seconds"] > 0 for name in ("full_batch", "minibatch", "per_entity"))
     for row in rows.values():  # one row per learner and size: the median over the rounds
         assert len(row["rounds_seconds"]) == 2 and min(row["rounds_seconds"]) <= row["seconds_per_iteration"]
     assert "1" in result["ratios"]["cocktail_party/speedup(baseline/full_batch)"]
     assert out.with_suffix(".png").is_file()
-    baseline_planning = sys.modules["baseline_planning"]
-    assert baseline_planning.__file__ == str(BENCHMARKS / "baseline_planning.py")
-    assert baseline_planning is not normsim.planning
+    assert result["baseline"] == "HEAD"
+
+
+def test_scale_benchmark_refuses_a_baseline_that_is_no_commit(monkeypatch, capsys, tmp_path) -> None:
+    assert run(load("cnirl_scale"), monkeypatch, "--objects", "1", "--baseline", "no-such-ref-anywhere",
+               "--out", str(tmp_path / "s.json")) == 2
+    assert "not a commit of this repository" in capsys.readouterr().err
