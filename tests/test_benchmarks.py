@@ -1,6 +1,6 @@
 """benchmarks/cnirl_compliance.py: bad arguments are refused before any work, and runs of other settings
 merge into one results file instead of replacing each other; benchmarks/cnirl_scale.py refuses bad input
-before any work too, and times today's learner on its own copy of today's planning."""
+before any work too, and times a baseline git commit beside today's learners."""
 from __future__ import annotations
 
 import importlib.util

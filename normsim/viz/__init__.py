@@ -3,6 +3,7 @@
 Pure functions over numpy arrays; matplotlib through its Agg canvas only (no
 pyplot state, no figures left open); every file is written atomically.
 """
+from . import frames
 from .frames import (
     STATUS_COLORS,
     STATUS_LABELS,
@@ -20,17 +21,4 @@ from .plots import (
     plot_training_curve,
 )
 
-__all__ = [
-    "Human",
-    "STATUS_COLORS",
-    "STATUS_LABELS",
-    "FrameRenderer",
-    "render_frame",
-    "save_gif",
-    "save_png",
-    "plot_reward_maps",
-    "plot_training_curve",
-    "plot_activation",
-    "plot_series",
-    "plot_scaling",
-]
+__all__ = [*frames.__all__, "plot_reward_maps", "plot_training_curve", "plot_activation", "plot_series", "plot_scaling"]
