@@ -17,16 +17,16 @@ import inspect
 import pkgutil
 import warnings
 from collections.abc import Iterator, Mapping
-from importlib import metadata
 from typing import Any, ClassVar
 
 import numpy as np
 
+from normsim.core import plugins
 from normsim.core.demonstrations import Demonstrations, demonstration_problems
 from normsim.core.problem import LearningProblem
 from normsim.learners.state import check_hyperparameters
 
-ENTRY_POINT_GROUP = "normsim.learners"
+ENTRY_POINT_GROUP = plugins.LEARNERS
 
 
 class Learner(abc.ABC):
@@ -131,7 +131,7 @@ def _builtin_learners() -> dict[str, type[Learner]]:
 
 def _entry_point_learners() -> dict[str, type[Learner]]:
     found: dict[str, type[Learner]] = {}
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+    for ep in plugins.installed(ENTRY_POINT_GROUP).values():
         try:
             cls = ep.load()
         except Exception as err:

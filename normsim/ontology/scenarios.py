@@ -4,12 +4,12 @@ from __future__ import annotations
 import copy
 import os
 from collections.abc import Mapping
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Any
 
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from normsim.core import plugins
 from normsim.errors import NormsimError, OntologyError
 from normsim.ontology.entities import Bernoulli, EntityKind, Metric, Uniform, UniformInt
 from normsim.ontology.expressions import CompiledExpression, FieldTypes, Vocabulary, compile_expression, hint
@@ -19,7 +19,6 @@ from normsim.ontology.yamlio import NodePath, Pos, PositionMap, YamlDoc, dump_ya
 # normsim/ontology/scenarios.py -> the repository root (the same as Path(normsim.__file__).parents[1]).
 REPO_ROOT = Path(__file__).resolve().parents[2]
 OVERRIDE = "<override>"
-BEHAVIOURS = "normsim.behaviours"  # entry-point group of Python behaviours of human kinds
 _FEATURE_RESULTS = (bool, int, float)
 _RESERVED = ("robot", "self", "t", "N", "params", "action", "grid")
 
@@ -382,7 +381,7 @@ def _literal(value: Any) -> str:
 
 def available_behaviours() -> dict[str, Any]:
     """Installed Python behaviours of human kinds (entry points in group ``normsim.behaviours``), by name."""
-    return {point.name: point for point in entry_points(group=BEHAVIOURS)}
+    return plugins.installed(plugins.BEHAVIOURS)
 
 
 def _check_behaviours(scenario: Scenario, where: _Where) -> list[NormsimError]:

@@ -1,11 +1,11 @@
 """Worlds: one generic engine (``World`` + ``NormEnv``) built from a scenario file's declaration."""
 from __future__ import annotations
 
-from importlib.metadata import entry_points
 from typing import Any
 
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from normsim.core import plugins
 from normsim.ontology import Scenario, load_scenario
 from normsim.worlds.env import ROBOT, NormEnv, ScriptedPolicy
 from normsim.core.problem import LearningProblem, RewardSpec, TabularMDP
@@ -18,12 +18,12 @@ def as_scenario(scenario: Scenario | str, overrides: dict[str, Any] | None = Non
     return load_scenario(scenario, overrides)
 
 
-WORLDS = "normsim.worlds"  # entry-point group of Python worlds: a World subclass, named by a scenario's `engine:`
+WORLDS = plugins.WORLDS
 
 
 def available_worlds() -> dict[str, Any]:
     """Installed Python worlds (entry points in group ``normsim.worlds``), by name."""
-    return {point.name: point for point in entry_points(group=WORLDS)}
+    return plugins.installed(WORLDS)
 
 
 def make_world(scenario: Scenario | str, **overrides: Any) -> World:
