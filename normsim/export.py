@@ -77,7 +77,6 @@ if TYPE_CHECKING:  # the rest is imported where it is used: `normsim` builds thi
     from normsim.ontology import Norm
     from normsim.worlds import World
 
-EXPORT_SEED_OFFSET = 2_000_003  # held-out rollouts for the activation fit: their own seed stream
 SIGNED = ("obligation", "prohibition")  # the modalities a reward can be read as (sign from modality_sign)
 
 
@@ -220,6 +219,7 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     from normsim.files import write_atomic
     from normsim.ontology import dump_yaml
     from normsim.core.problem import modality_sign
+    from normsim.evaluation.rollout import EXPORT_SEED_OFFSET
     from normsim.training import load_model, read_model_info
     from normsim.worlds import make_world
 
@@ -348,7 +348,8 @@ def compare_exported(world: World, model_dir: str | Path, norm_file: str | Path,
     """The learned policy's and the exported norms' expert's rates on the same held-out episodes."""
     from normsim.evaluation.rollout import LearnerPolicy, rollout
     from normsim.expert import NormExpert
-    from normsim.training import EVAL_SEED_OFFSET, load_model
+    from normsim.evaluation.rollout import EVAL_SEED_OFFSET
+    from normsim.training import load_model
     from normsim.worlds import make_world
 
     eval_seed = seed + EVAL_SEED_OFFSET

@@ -28,9 +28,10 @@ import torch
 from normsim import provenance
 from normsim.core.demonstrations import Demonstrations, demonstration_problems
 from normsim.errors import CheckpointError, DemonstrationsError, NormsimError
-from normsim.evaluation.rollout import LearnerPolicy, rollout
+from normsim.evaluation.rollout import EVAL_SEED_OFFSET, LearnerPolicy, rollout
 from normsim.files import FileRefused, folder_lock, lock_holder, read_regular, write_atomic
 from normsim.learners import Learner, get_learner
+from normsim.learners.state import clone_tree
 from normsim.progress import progress
 from normsim.worlds import World
 
@@ -40,8 +41,6 @@ MAX_MODEL_JSON_BYTES = 1024 * 1024
 # (sweeps, quickstart) reuse their own folders; `normsim train` refuses or moves the old one aside.
 IF_EXISTS = ("reuse", "refuse", "overwrite")
 MODEL_FILES = ("model.json", "checkpoint.pt", "metrics.jsonl")
-# Held-out evaluation episodes use their own seed stream, never the demonstrations'.
-EVAL_SEED_OFFSET = 1_000_003
 
 
 @dataclass(frozen=True)
@@ -154,19 +153,6 @@ def _non_finite(state: Any, name: str = "") -> list[str]:
     if isinstance(state, (list, tuple)):
         return [bad for i, value in enumerate(state) for bad in _non_finite(value, f"{name}[{i}]")]
     return []
-
-
-def _snapshot(state: Any) -> Any:
-    """A deep copy of a state dict's tensors (they may be the learner's live parameters)."""
-    if isinstance(state, torch.Tensor):
-        return state.detach().clone()
-    if isinstance(state, dict):
-        return {key: _snapshot(value) for key, value in state.items()}
-    if isinstance(state, list):
-        return [_snapshot(value) for value in state]
-    if isinstance(state, tuple):
-        return tuple(_snapshot(value) for value in state)
-    return state
 
 
 def _read_metrics(path: Path, upto: int) -> list[dict]:
@@ -329,7 +315,7 @@ def _loop(world: World, learner: Learner, config: TrainConfig, checkpoint: Path,
     non-finite loss or state stops training before anything of that iteration reaches a file.
     """
     policy = LearnerPolicy(learner, world)
-    good, good_iteration = _snapshot(learner.state_dict()), learner.iteration
+    good, good_iteration = clone_tree(learner.state_dict()), learner.iteration
     bar = progress(total=config.iterations, initial=learner.iteration, desc=f"{config.learner}", unit="it",
                    disable=not config.progress, dynamic_ncols=True)
     try:
@@ -347,7 +333,7 @@ def _loop(world: World, learner: Learner, config: TrainConfig, checkpoint: Path,
                                                       "expert_avoid_failure_rate")})
                 log.write(json.dumps(row) + "\n")
                 log.flush()
-                good, good_iteration = _snapshot(state), learner.iteration  # complete: its row is written
+                good, good_iteration = clone_tree(state), learner.iteration  # complete: its row is written
                 if on_row:
                     on_row(row)
                 bar.set_postfix(loglik=f"{row['log_likelihood']:.4f}", **(

@@ -61,6 +61,11 @@ class RolloutResult:
         return {**self.metrics, "episodes": len(self.lengths), "mean_length": float(self.lengths.mean()), "norms": self.norms}
 
 
+# Seed streams of their own: held-out evaluation and export's activation fit never replay the demonstrations' episodes.
+EVAL_SEED_OFFSET = 1_000_003
+EXPORT_SEED_OFFSET = 2_000_003
+
+
 def episode_seed(seed: int, episode: int) -> int:
     """Independent, reproducible seeds per episode (SeedSequence, not seed + episode)."""
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
