@@ -150,6 +150,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_demos_import(args: argparse.Namespace) -> int:
+    from normsim.recording.importing import cmd_demos_import as demos_import_command
+
+    return demos_import_command(args)
+
+
 def cmd_export_norms(args: argparse.Namespace) -> int:
     from normsim.export import cmd_export_norms as export_norms_command
 
@@ -259,6 +265,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "validate": cmd_validate,
     "demos": cmd_demos,
+    "demos-import": cmd_demos_import,
     "rollout": cmd_rollout,
     "train": cmd_train,
     "evaluate": cmd_evaluate,
@@ -286,12 +293,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="check norm files as this scenario's norms (its vocabulary, every cell)")
     p.add_argument("--strict", action="store_true", help="treat warnings (e.g. an undeclared obligation/prohibition clash) as errors: exit 2")
 
-    p = sub.add_parser("demos", help="write expert demonstrations")
+    p = sub.add_parser("demos", help="write expert demonstrations (`normsim demos import FILE`: logged ones)")
     cliargs.scenario_args(p)
     p.add_argument("--episodes", type=count(1), default=200)
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", required=True, help="the .npz file to write")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+
+    from normsim.recording.importing import add_import_parser
+
+    add_import_parser(sub)  # `normsim demos import FILE ...` (main routes it here)
 
     p = sub.add_parser("rollout", help="run multi-agent episodes with a policy per agent")
     cliargs.scenario_args(p)
@@ -390,6 +401,9 @@ def report(error: NormsimError) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["demos", "import"]:  # a sub-action beside `demos SCENARIO`, parsed on its own
+        argv = ["demos-import", *argv[2:]]
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as stop:  # a usage error (exit 2, said in one line) or --help (0): a code, as for any command
