@@ -156,6 +156,12 @@ def cmd_demos_import(args: argparse.Namespace) -> int:
     return demos_import_command(args)
 
 
+def cmd_play(args: argparse.Namespace) -> int:
+    from normsim.recording.play import cmd_play as play_command
+
+    return play_command(args)
+
+
 def cmd_export_norms(args: argparse.Namespace) -> int:
     from normsim.export import cmd_export_norms as export_norms_command
 
@@ -266,6 +272,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "validate": cmd_validate,
     "demos": cmd_demos,
     "demos-import": cmd_demos_import,
+    "play": cmd_play,
     "rollout": cmd_rollout,
     "train": cmd_train,
     "evaluate": cmd_evaluate,
@@ -301,8 +308,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
 
     from normsim.recording.importing import add_import_parser
+    from normsim.recording.play import add_play_parser
 
     add_import_parser(sub)  # `normsim demos import FILE ...` (main routes it here)
+    add_play_parser(sub)
 
     p = sub.add_parser("rollout", help="run multi-agent episodes with a policy per agent")
     cliargs.scenario_args(p)
