@@ -221,7 +221,7 @@ async function call(path, body) {
 function text(value) { return value === null || value === undefined ? "n/a" : (typeof value === "number" ? value.toFixed(3) : String(value)); }
 function show(s) {
   state = s;
-  $("title").textContent = s.scenario + (s.recording ? "  (recording into " + s.recording + ", " + s.saved + " episodes saved)" : "");
+  $("title").textContent = s.scenario + (s.recording ? "  (recording into " + s.recording.split("/").pop() + ", " + s.saved + " episodes saved)" : "");
   $("keys").textContent = "keys: " + Object.entries(s.keys).map(([k, a]) => k + " " + a).join(",  ") + ";  Enter: next episode";
   $("episode").textContent = "episode " + s.episode + "  t = " + s.t + " / " + s.horizon +
      (s.finished ? "  (finished)" : "") + (s.over ? "  all episodes recorded: you may close this page" : "");
