@@ -1,7 +1,7 @@
 """The text front-end of ``normsim play --terminal``: the same ``PlaySession`` in curses (standard library).
 
-The grid is drawn as text: ``R`` the robot, ``G`` the goal, each entity by the first letter of its
-status (upper case), ``.`` the robot's trajectory. A track much taller than wide (the marathon)
+The grid is drawn as text: ``@`` the robot, ``G`` the goal, each entity by the first letter of its
+status (upper case), ``+`` the robot's trajectory, ``·`` a free cell. A track much taller than wide (the marathon)
 is drawn on its side, y to the right, as the GIF frames draw it.
 """
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import Any
 from normsim.errors import NormsimError
 from normsim.recording.session import PlayError, PlaySession
 
-QUIT_KEYS = {ord("q"), 27}  # q, Esc
+QUIT_KEYS = {ord("q")}
 
 
 def play_in_terminal(session: PlaySession) -> None:
@@ -38,6 +38,19 @@ def _key_name(code: int, curses: Any) -> str | None:
     return f"key {code}"
 
 
+def _escape_sequence(screen: Any) -> str:
+    """An arrow key that curses did not decode (typed before keypad mode, or another terminal's form): ESC [ C or ESC O C."""
+    screen.nodelay(True)
+    try:
+        sequence = [screen.getch(), screen.getch()]
+    finally:
+        screen.nodelay(False)
+    arrows = {ord("A"): "ArrowUp", ord("B"): "ArrowDown", ord("C"): "ArrowRight", ord("D"): "ArrowLeft"}
+    if sequence[0] in (ord("["), ord("O")) and sequence[1] in arrows:
+        return arrows[sequence[1]]
+    return "Esc"
+
+
 def _loop(screen: Any, session: PlaySession, curses: Any) -> None:
     curses.curs_set(0)
     screen.keypad(True)
@@ -48,7 +61,7 @@ def _loop(screen: Any, session: PlaySession, curses: Any) -> None:
         code = screen.getch()
         if code in QUIT_KEYS:
             return
-        key = _key_name(code, curses)
+        key = _escape_sequence(screen) if code == 27 else _key_name(code, curses)
         message = ""
         try:
             if key == "Enter":
@@ -71,7 +84,7 @@ def grid_lines(session: PlaySession) -> list[str]:
     width, height = world.scenario.grid.width, world.scenario.grid.height
     cells = [["·" for _ in range(width)] for _ in range(height)]  # cells[y][x]
     for x, y in world.mdp.cells[env.trajectory].tolist():
-        cells[y][x] = "."
+        cells[y][x] = "+"
     for gx, gy in world.scenario.domain.goal:
         cells[gy][gx] = "G"
     for mx, my, _, status, _ in env.markers():
@@ -79,7 +92,7 @@ def grid_lines(session: PlaySession) -> list[str]:
         if 0 <= x < width and 0 <= y < height:
             cells[y][x] = (status or "h")[0].upper()
     rx, ry = env.robot_cell
-    cells[ry][rx] = "R"
+    cells[ry][rx] = "@"
     if height >= 2 * width:  # on its side: x up, y to the right
         return ["".join(cells[y][x] for y in range(height)) for x in reversed(range(width))]
     return [" ".join(row) for row in reversed(cells)]
@@ -104,6 +117,8 @@ def _draw(screen: Any, session: PlaySession, message: str, curses: Any) -> None:
     put(f"normsim play: {state['scenario']}  episode {state['episode']}  t={state['t']}/{state['horizon']}"
         f"{'  (finished)' if state['finished'] else ''}{recording}", curses.A_BOLD)
     put("keys: " + ", ".join(f"{k} {a}" for k, a in state["keys"].items()) + "; Enter next episode; q quit")
+    put("@ robot, + its path, G goal, a guest/entity by its status' first letter (" +
+        ", ".join(sorted({f"{e['status'][:1].upper()} {e['status']}" for e in state["entities"]})) + ")")
     for text in grid_lines(session):
         put("  " + text)
     put("entities: " + "; ".join(f"{e['label']} {e['status']}" for e in state["entities"]))
