@@ -33,7 +33,7 @@ class Game:
         self.session = session
         self.lock = threading.Lock()
         self.tab: str | None = None
-        self.done = threading.Event()  # set once the last episode is saved
+        self.done = threading.Event()  # set once the reply saying the last episode is saved has been sent
 
     def open(self, tab: str | None, take_over: bool) -> dict[str, Any]:
         if self.tab is not None and tab != self.tab and not take_over:
@@ -59,8 +59,6 @@ class Game:
             raise PlayError("expected the episode number the key is meant for")
         action = self.session.action_for_key(key)
         events = self.session.step(action, episode=episode)
-        if self.session.over:
-            self.done.set()
         return {"events": events, **self.state()}
 
     def next(self, tab: Any) -> dict[str, Any]:
@@ -109,6 +107,8 @@ def _handler(game: Game, page: str) -> type[BaseHTTPRequestHandler]:
                 body = self._body()
                 with game.lock:
                     self._json(HTTPStatus.OK, actions[path](body))
+                    if game.session.over:  # (after the reply is sent: the server stops once the last episode is saved)
+                        game.done.set()
             except Conflict as error:
                 with game.lock:
                     self._json(HTTPStatus.CONFLICT, {"error": error.message, **game.state()})
