@@ -178,3 +178,16 @@ def test_a_killed_server_loses_only_the_episode_in_progress(tmp_path):
     demos = load_demonstrations(path)
     assert demos.n_episodes == 1 and demos.actions.tolist() == actions
     EpisodeStore(path, make_world("cocktail_party", objects=2)).open().close()  # the kernel dropped the lock
+
+
+def test_the_command_refuses_a_file_it_cannot_record_into(tmp_path, capsys):
+    from normsim.cli import main
+
+    expert = tmp_path / "expert.npz"
+    assert main(["demos", "cocktail_party", "--episodes", "1", "--out", str(expert)]) == 0
+    capsys.readouterr()
+    assert main(["play", "cocktail_party", "--record", str(expert), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"normsim: {expert}: --record: holds demonstrations made by expert") and len(err.splitlines()) == 1
+    assert main(["play", "cocktail_party", "--port", "70000"]) == 2
+    assert "a port is in 0..65535" in capsys.readouterr().err
