@@ -77,7 +77,6 @@ if TYPE_CHECKING:  # the rest is imported where it is used: `normsim` builds thi
     from normsim.ontology import Norm
     from normsim.worlds import World
 
-EXPORT_SEED_OFFSET = 2_000_003  # held-out rollouts for the activation fit: their own seed stream
 SIGNED = ("obligation", "prohibition")  # the modalities a reward can be read as (sign from modality_sign)
 
 
@@ -219,7 +218,8 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     """Write the norm file a trained model amounts to (see the module docstring); atomically."""
     from normsim.files import write_atomic
     from normsim.ontology import dump_yaml
-    from normsim.ontology.norms import modality_sign
+    from normsim.core.problem import modality_sign
+    from normsim.evaluation.rollout import EXPORT_SEED_OFFSET
     from normsim.training import load_model, read_model_info
     from normsim.worlds import make_world
 
@@ -310,7 +310,7 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
     mixture weights and soft Q at expert_beta. Per-instance Q's are separable in their sanction, so
     each candidate is solved once (one batched soft VI) and the mixture is additive per norm."""
     from normsim.expert import norm_weights
-    from normsim.ontology.norms import modality_sign
+    from normsim.core.problem import modality_sign
     from normsim.planning import solve_q
 
     factors = 2.0 ** np.linspace(-3, 3, steps)
@@ -348,7 +348,8 @@ def compare_exported(world: World, model_dir: str | Path, norm_file: str | Path,
     """The learned policy's and the exported norms' expert's rates on the same held-out episodes."""
     from normsim.evaluation.rollout import LearnerPolicy, rollout
     from normsim.expert import NormExpert
-    from normsim.training import EVAL_SEED_OFFSET, load_model
+    from normsim.evaluation.rollout import EVAL_SEED_OFFSET
+    from normsim.training import load_model
     from normsim.worlds import make_world
 
     eval_seed = seed + EVAL_SEED_OFFSET

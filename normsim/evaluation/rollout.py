@@ -6,7 +6,7 @@ from typing import Any, Mapping, Protocol
 
 import numpy as np
 
-from normsim.demos import Demonstrations
+from normsim.core.demonstrations import Demonstrations
 from normsim.evaluation.metrics import judge, score
 from normsim.expert import NormExpert, NormMonitor
 from normsim.progress import progress as progress_bar
@@ -59,6 +59,11 @@ class RolloutResult:
 
     def summary(self) -> dict[str, Any]:
         return {**self.metrics, "episodes": len(self.lengths), "mean_length": float(self.lengths.mean()), "norms": self.norms}
+
+
+# Seed streams of their own: held-out evaluation and export's activation fit never replay the demonstrations' episodes.
+EVAL_SEED_OFFSET = 1_000_003
+EXPORT_SEED_OFFSET = 2_000_003
 
 
 def episode_seed(seed: int, episode: int) -> int:

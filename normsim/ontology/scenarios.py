@@ -6,12 +6,12 @@ import math
 import os
 import re
 from collections.abc import Mapping
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Any
 
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from normsim.core import plugins
 from normsim.errors import NormsimError, OntologyError
 from normsim.files import FileRefused, check_regular
 from normsim.ontology import vector
@@ -23,10 +23,8 @@ from normsim.ontology.yamlio import NodePath, Pos, PositionMap, YamlDoc, dump_ya
 # normsim/ontology/scenarios.py -> the repository root (the same as Path(normsim.__file__).parents[1]).
 REPO_ROOT = Path(__file__).resolve().parents[2]
 OVERRIDE = "<override>"
-BEHAVIOURS = "normsim.behaviours"  # entry-point group of Python behaviours of human kinds
 _FEATURE_RESULTS = (bool, int, float)
 _RESERVED = ("robot", "self", "t", "N", "params", "action", "grid")
-WORLDS = "normsim.worlds"  # entry-point group of Python worlds, named by `engine:`
 MAX_COUNT = 1_000_000  # entities of a kind (as many as the CLI's cells x objects allow)
 MAX_HORIZON = 100_000  # steps of an episode: a command's episodes x horizon is bounded too (normsim.cliargs)
 MAX_EXPRESSION_COST = 10_000_000  # values one evaluation of a dynamic expression may compute (vector.VectorExpression.cost)
@@ -310,7 +308,7 @@ def _display(path: Path) -> str:
 def scenario_from_doc(doc: YamlDoc, overrides: Mapping[str, Any] | None = None) -> Scenario:
     if not isinstance(doc.data, dict):
         line, col = doc.positions.locate(())
-        raise OntologyError("a scenario file is a mapping with a `world:`", file=doc.file, line=line, col=col)
+        raise OntologyError("a scenario file is a mapping of keys (`name:`, `grid:`, `entities:`, ...)", file=doc.file, line=line, col=col)
     data = copy.deepcopy(doc.data)
     where = _Where(doc.file, doc.positions, apply_overrides(data, overrides or {}, doc.file))
     try:
@@ -424,7 +422,7 @@ def _literal(value: Any) -> str:
 
 def available_behaviours() -> dict[str, Any]:
     """Installed Python behaviours of human kinds (entry points in group ``normsim.behaviours``), by name."""
-    return {point.name: point for point in entry_points(group=BEHAVIOURS)}
+    return plugins.installed(plugins.BEHAVIOURS)
 
 
 def _check_behaviours(scenario: Scenario, where: _Where) -> list[NormsimError]:
@@ -445,11 +443,11 @@ def _check_engine(scenario: Scenario, where: _Where) -> list[NormsimError]:
     """``engine:`` names an installed world (as building it requires), so that ``validate`` agrees with ``rollout``."""
     if scenario.engine is None:
         return []
-    known = {point.name for point in entry_points(group=WORLDS)}
+    known = plugins.installed(plugins.WORLDS)
     if scenario.engine in known:
         return []
     names = ", ".join(sorted(known)) or "none installed"
-    return [_error(("engine",), f"no world '{scenario.engine}' in the entry-point group {WORLDS} (installed: {names})"
+    return [_error(("engine",), f"no world '{scenario.engine}' in the entry-point group {plugins.WORLDS} (installed: {names})"
                                f"{hint(scenario.engine, known)}", where)]
 
 
@@ -586,7 +584,7 @@ def _error(path: NodePath, message: str, where: _Where) -> OntologyError:
 
 
 def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any], file: str) -> list[NodePath]:
-    """Set dotted keys (``humans.guest.want_duration``) in ``data``; the paths set, for error positions.
+    """Set dotted keys (``params.want_duration``, ``entities.guest.count``) in ``data``; the paths set, for error positions.
 
     A string value is read as a YAML scalar or flow collection (``"[1, 2]"`` is a list).
     """
