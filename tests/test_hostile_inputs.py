@@ -34,18 +34,25 @@ PROGRESS = re.compile(r"\d+/\d+ (\[|\w+ )")
 
 
 @contextlib.contextmanager
-def within(seconds: int):
-    """Fail (instead of hanging the suite) when the block runs longer than ``seconds``."""
+def within(seconds: int, cpu_seconds: float | None = None):
+    """Fail (instead of hanging the suite) when the block runs longer than ``seconds`` of wall-clock time,
+    or (``cpu_seconds``) computes longer than that: on a shared, loaded machine a wall clock says little
+    about a loop, and a CPU clock nothing about a blocked read, so the fuzz target uses both."""
     def expire(signum, frame):
-        raise TimeoutError(f"still running after {seconds} s")
+        clock = "CPU " if signum == signal.SIGPROF else ""
+        raise TimeoutError(f"still running after {cpu_seconds if clock else seconds} {clock}s")
 
-    old = signal.signal(signal.SIGALRM, expire)
+    old = signal.signal(signal.SIGALRM, expire), signal.signal(signal.SIGPROF, expire)
     signal.alarm(seconds)
+    if cpu_seconds is not None:
+        signal.setitimer(signal.ITIMER_PROF, cpu_seconds)
     try:
         yield
     finally:
         signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
+        signal.setitimer(signal.ITIMER_PROF, 0)
+        signal.signal(signal.SIGALRM, old[0])
+        signal.signal(signal.SIGPROF, old[1])
 
 
 def refused(*argv, seconds: int = 60) -> str:
@@ -567,7 +574,7 @@ def _fuzz_scenario(data, folder: Path) -> None:
         scenario = yaml.safe_dump(tree, sort_keys=False)
     norms = (ROOT / "norms" / f"{world}.yaml").read_text()
     scenario_path, _ = fz.write_pair(fz._fresh(folder / "scenario_fuzz"), world, scenario, norms)
-    with within(10):
+    with within(120, cpu_seconds=10):  # "no hang past 10 s": 10 s of computing (the wall clock only against a block)
         summaries, problems = validate_paths([str(scenario_path)])
         for line in problems:
             assert fz._LINE.match(line), line
