@@ -43,6 +43,7 @@ MODEL_FORMAT = 1
 MAX_MODEL_JSON_BYTES = 1024 * 1024
 MAX_JSON_DEPTH = 64  # model.json nesting: json.loads recurses per level
 MAX_CHECKPOINT_BYTES = 4 * 2**30
+MAX_METRICS_BYTES = 256 * 2**20  # metrics.jsonl: a row per iteration of a few hundred bytes
 MAX_NETWORK_GIB = 2.0  # a learner's networks with their gradients and optimiser state, estimated before one is built
 # How train() treats a folder that already holds a model (unless resuming): the library's callers
 # (sweeps, quickstart) reuse their own folders; `normsim train` refuses or moves the old one aside.
@@ -179,10 +180,13 @@ def _read_metrics(path: Path, upto: int) -> list[dict]:
     """The rows up to iteration ``upto``; a last row cut short (a run killed mid-write) is dropped."""
     if not path.exists():
         return []
-    try:
-        text = path.read_bytes().decode("utf-8")
+    try:  # a regular file of bounded size, read without blocking
+        text = read_regular(path, MAX_METRICS_BYTES).decode("utf-8")
+    except FileRefused as error:
+        raise CheckpointError(str(error), file=str(path)) from None
     except (OSError, UnicodeDecodeError) as error:
         raise CheckpointError(f"unreadable metrics ({error})", file=str(path)) from None
+    _check_json_depth(text, path)
     lines = text.split("\n")
     complete = lines[:-1]  # the text after the last newline is an unfinished row, or nothing
     rows = []

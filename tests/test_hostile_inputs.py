@@ -352,6 +352,18 @@ def test_10_deeply_nested_model_json_is_refused(party, tmp_path):
     assert "model.json" in message and "deep" in message
 
 
+def test_10_metrics_rows_are_bounded_and_read_without_blocking(party, tmp_path):
+    model = copy_model(party, tmp_path)
+    (model / "metrics.jsonl").write_text('{"iteration": 1}\n' + "[" * 100_000 + "]" * 100_000 + "\n")
+    message = refused("train", party["scenario"], "--demos", party["demos"], "--iterations", 3, "--out", model, "--resume")
+    assert "metrics.jsonl:2:" in message and "deep" in message
+    (model / "metrics.jsonl").unlink()
+    os.mkfifo(model / "metrics.jsonl")
+    message = refused("train", party["scenario"], "--demos", party["demos"], "--iterations", 3, "--out", model,
+                      "--resume", seconds=30)
+    assert "metrics.jsonl" in message and "FIFO" in message
+
+
 # --- 11: ranges of draws and probabilities ------------------------------------------------------------
 
 

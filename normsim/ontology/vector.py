@@ -483,7 +483,7 @@ def _int_arithmetic(op: str, offset: int) -> Callable[[Any, Any], Any]:
                 if _wrapped(op, a, b, r).any():
                     raise _overflow(op, offset)
             return r
-        return _checked(exact(a, b), op, offset)
+        return _checked(exact(_py(a), _py(b)), op, offset)  # Python ints: exact, then range-checked
 
     return compute
 
@@ -494,7 +494,7 @@ def _int_negator(offset: int) -> Callable[[Any], Any]:
             if (a == _INT_MIN).any():
                 raise _overflow("-", offset)
             return -a
-        return _checked(-a, "-", offset)
+        return _checked(-_py(a), "-", offset)
 
     return negate
 
