@@ -111,10 +111,11 @@ def _validate_file(file: str, scenario: str | None) -> tuple[str, list[str], Pat
 
 
 def _built(scenario: Scenario):
-    """The scenario's world: every static expression evaluated on every cell (errors name their place)."""
-    from normsim.worlds import World  # numpy-only tables; the env is not built
+    """The scenario's world, as every command builds it (an `engine:` must be installed): every static
+    expression evaluated on every cell (errors name their place)."""
+    from normsim.worlds import make_world  # numpy-only tables; the env is not built
 
-    world = World(scenario)
+    world = make_world(scenario)
     world.targets, world.activation_size  # noqa: B018  (evaluated for their checks)
     return world
 

@@ -360,7 +360,6 @@ def _check_declaration(scenario: Scenario, where: _Where) -> list[NormsimError]:
         except NormsimError as exc:
             problems += exc.flatten()
     problems += _check_behaviours(scenario, where)
-    problems += _check_engine(scenario, where)
     if not problems:
         problems += _check_static_values(scenario, where)
     problems += _check_norm_file(scenario, where)
@@ -437,18 +436,6 @@ def _check_behaviours(scenario: Scenario, where: _Where) -> list[NormsimError]:
             message = f"unknown behaviour '{spec.behaviour}' (installed: {names}){hint(spec.behaviour, known)}"
             problems.append(_error(("entities", kind, "behaviour"), message, where))
     return problems
-
-
-def _check_engine(scenario: Scenario, where: _Where) -> list[NormsimError]:
-    """``engine:`` names an installed world (as building it requires), so that ``validate`` agrees with ``rollout``."""
-    if scenario.engine is None:
-        return []
-    known = plugins.installed(plugins.WORLDS)
-    if scenario.engine in known:
-        return []
-    names = ", ".join(sorted(known)) or "none installed"
-    return [_error(("engine",), f"no world '{scenario.engine}' in the entry-point group {plugins.WORLDS} (installed: {names})"
-                               f"{hint(scenario.engine, known)}", where)]
 
 
 def _static_names(scenario: Scenario) -> dict[str, Any]:
