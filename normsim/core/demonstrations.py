@@ -55,6 +55,9 @@ def demonstration_problems(demos: Demonstrations, mdp: TabularMDP, context_size:
     if demos.contexts.ndim != 2 or demos.contexts.shape[1] != context_size:
         columns = demos.contexts.shape[1] if demos.contexts.ndim == 2 else demos.contexts.shape
         problems.append(("contexts", f"{columns} context columns, the scenario has {context_size}"))
+    elif demos.n_steps and not ((demos.contexts >= 0.0) & (demos.contexts <= 1.0)).all():  # NaN too
+        worst = demos.contexts[~((demos.contexts >= 0.0) & (demos.contexts <= 1.0))][0]
+        problems.append(("contexts", f"a context value of {worst:g}, outside the [0, 1] every context field is scaled to"))
     for key, size in (("states", mdp.n_states), ("actions", mdp.n_actions)):
         values = np.asarray(getattr(demos, key))
         if demos.n_steps and (values.min() < 0 or values.max() >= size):

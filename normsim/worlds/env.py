@@ -219,7 +219,7 @@ class NormEnv(ParallelEnv):
             return self.np_random.random(n) < bound(("bernoulli",), draw.bernoulli)
         if isinstance(draw, UniformInt):
             low, high = (int(bound(("uniform_int", i), v)) for i, v in enumerate(draw.uniform_int))
-            return self.np_random.integers(low, max(low, high) + 1, size=n)
+            return self.np_random.integers(low, max(low, high), size=n, endpoint=True)  # (high may be 2**63 - 1)
         low, high = (float(bound(("uniform", i), v)) for i, v in enumerate(draw.uniform))
         return self.np_random.uniform(low, max(low, high), size=n)
 
@@ -234,15 +234,25 @@ class NormEnv(ParallelEnv):
                 mask = drawn if mask is None else mask & drawn
             if mask is not None and not np.count_nonzero(mask):  # (far cheaper than .any() on a few rows)
                 continue
-            new = [(name, expr(scope, rows=n) if expr is not None else value) for name, expr, value in sets]
-            for name, value in new:
+            new = [(name, expr(scope, rows=n) if expr is not None else value, expr) for name, expr, value in sets]
+            for name, value, expr in new:
                 old = fields[name]
                 if mask is not None:
                     value = _where(mask, value, old)
                 elif not isinstance(value, np.ndarray):  # a constant, everywhere
                     value = np.full(n, value)
                 fields[name] = value.astype(old.dtype, copy=False)
+                if name in ("x", "y") and expr is not None:  # (constants are checked when the scenario loads)
+                    self._on_grid(name, fields[name], expr)
             self._changed(layout.name)
+
+    def _on_grid(self, axis: str, values: np.ndarray, expr: CompiledExpression) -> None:
+        """A moving entity stays on the grid: a rule that moves one off it is an error at the rule."""
+        grid = self.world.scenario.grid
+        size = grid.width if axis == "x" else grid.height
+        off = np.flatnonzero((values < 0) | (values >= size))
+        if len(off):
+            raise expr.error(f"moves entity {off[0]} to {axis} = {values[off[0]]}, off the {grid.width} x {grid.height} grid")
 
     def scripted_action(self, agent: str) -> int:
         """The action the kind's scripted policy picks for ``agent`` now (all entities of a kind in one evaluation)."""
@@ -424,7 +434,13 @@ def _where(mask: np.ndarray, value: Any, old: np.ndarray) -> np.ndarray:
 
 
 def _probability(probability: CompiledExpression | float, scope: dict[str, Any], rows: int) -> Any:
-    return probability(scope, rows=rows) if isinstance(probability, CompiledExpression) else probability
+    if not isinstance(probability, CompiledExpression):
+        return probability
+    value = probability(scope, rows=rows)
+    bad = ~((value >= 0.0) & (value <= 1.0))  # NaN too
+    if np.any(bad):
+        raise probability.error(f"gives {np.asarray(value).reshape(-1)[np.flatnonzero(bad)[0]]}: a probability must lie in [0, 1]")
+    return value
 
 
 ExpressionAt = Callable[..., CompiledExpression]  # ``Scenario.expression``: a compiled expression by its place
