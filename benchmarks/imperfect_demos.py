@@ -151,7 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=60, help="held-out episodes per score")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "imperfect_demos.json"))
     p.add_argument("--plot", default=str(ROOT / "docs" / "results" / "learning_from_people.png"))
+    p.add_argument("--plot-only", action="store_true", help="draw --plot from the rows already in --out")
     args = p.parse_args(argv)
+    if args.plot_only:
+        saved = json.loads(Path(args.out).read_text())
+        plot(saved["summary"], Path(args.plot), saved["title"])
+        return 0
     torch.set_num_threads(1)
     world = make_world(args.scenario, objects=args.objects)
     command = "python benchmarks/imperfect_demos.py " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -172,9 +177,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(json.dumps(row), flush=True)
                     _write(args, world, rows, command, started)
     result = _write(args, world, rows, command, started)
-    plot(result["summary"], Path(args.plot), f"{args.scenario} at {args.objects} "
-         f"({', '.join(k.describe() for k in world.kinds.values())}): learners on the expert with epsilon random actions, "
-         f"{args.episodes} held-out episodes, mean of {len(args.seeds)} seeds")
+    plot(result["summary"], Path(args.plot), result["title"])
     print(json.dumps(result["episodes_needed"], indent=2))
     return 0
 
@@ -182,7 +185,10 @@ def main(argv: list[str] | None = None) -> int:
 def _write(args: argparse.Namespace, world: Any, rows: list[dict], command: str, started: float) -> dict[str, Any]:
     summary = summarise(rows)
     needed = {learner: {f"{e:g}": episodes_needed(summary, learner, e) for e in args.epsilons} for learner in args.learners}
-    result = {"scenario": args.scenario, "objects": args.objects, "command": command, "tolerance": TOLERANCE,
+    seeds = f"{len(args.seeds)} seed{'s' if len(args.seeds) > 1 else ''}"
+    title = (f"{args.scenario} with {', '.join(k.describe() for k in world.kinds.values())}: learners trained on the expert "
+             f"with epsilon random actions, scored on {args.episodes} held-out episodes ({seeds})")
+    result = {"scenario": args.scenario, "objects": args.objects, "command": command, "title": title, "tolerance": TOLERANCE,
               "seconds": round(time.perf_counter() - started, 1), "episodes_needed": needed, "summary": summary, "rows": rows}
     write_atomic(Path(args.out), json.dumps(result, indent=1))
     return result
