@@ -43,7 +43,9 @@ RATES = ("help_rate", "avoid_failure_rate")
 class NoisyExpert:
     """The norm expert, but with probability ``epsilon`` each step a uniformly random valid action.
 
-    The expert is asked every step (its norm monitor follows the episode either way)."""
+    The expert is asked every step (its norm monitor follows the episode either way). The noise has a
+    generator of its own, drawn from the episode's first, so epsilon 0 is the expert's policy, not its
+    very draws."""
 
     def __init__(self, world: Any, epsilon: float):
         self.expert, self.epsilon, self.valid = NormExpert(world), epsilon, world.mdp.valid
