@@ -18,6 +18,7 @@ from normsim.ontology.yamlio import NodePath, Pos, PositionMap, YamlDoc, dump_ya
 
 # normsim/ontology/scenarios.py -> the repository root (the same as Path(normsim.__file__).parents[1]).
 REPO_ROOT = Path(__file__).resolve().parents[2]
+SHIPPED_DATA = "_data"  # normsim/_data/{scenarios,norms} in a wheel (setup.py copies the repository's folders)
 OVERRIDE = "<override>"
 BEHAVIOURS = "normsim.behaviours"  # entry-point group of Python behaviours of human kinds
 _FEATURE_RESULTS = (bool, int, float)
@@ -238,19 +239,38 @@ def _duplicates(values: list[str] | tuple[str, ...], path: NodePath, what: str, 
     return problems
 
 
+def shipped_root() -> Path:
+    """The folder holding the shipped ``scenarios/`` and ``norms/``: the installed package's data
+    (``importlib.resources``), or the repository itself in a source checkout or editable install."""
+    from importlib.resources import files
+
+    data = Path(str(files("normsim") / SHIPPED_DATA))
+    return data if (data / "scenarios").is_dir() else REPO_ROOT
+
+
+def scenario_roots() -> tuple[Path, ...]:
+    """Where a bare scenario name is looked up, in order: the working folder, then the shipped scenarios."""
+    return tuple(dict.fromkeys(root.resolve() for root in (Path.cwd(), shipped_root())))  # once each
+
+
+def known_scenarios() -> list[str]:
+    """The names a bare scenario name can take here (the working folder's and the shipped ones)."""
+    return sorted({p.stem for root in scenario_roots() for p in (root / "scenarios").glob("*.yaml")})
+
+
 def find_scenario(name_or_path: str | os.PathLike[str]) -> Path:
-    """An existing path as is; a bare name as ``scenarios/<name>.yaml`` here, then in the repository."""
+    """An existing path as is; a bare name as ``scenarios/<name>.yaml`` here, then among the shipped ones."""
     given = Path(name_or_path)
     if given.is_file():
         return given
     if given.suffix or len(given.parts) != 1:
         raise OntologyError("no such scenario file", file=str(given))
-    roots = tuple(dict.fromkeys(root.resolve() for root in (Path.cwd(), REPO_ROOT)))  # once each, run from the repository too
+    roots = scenario_roots()
     for root in roots:
         candidate = root / "scenarios" / f"{given}.yaml"
         if candidate.is_file():
             return candidate
-    known = sorted({p.stem for root in roots for p in (root / "scenarios").glob("*.yaml")})
+    known = known_scenarios()
     looked = " and ".join(str(root / "scenarios") for root in roots)
     raise OntologyError(f"no scenario '{given}' in {looked} (known: {', '.join(known) or 'none'}){hint(str(given), known)}")
 
