@@ -1,0 +1,179 @@
+"""The robot as a single-agent ``gymnasium.Env``: the humans scripted inside, for deep-RL libraries.
+
+``RobotEnv(scenario, objects=N)`` wraps the scenario's PettingZoo ``NormEnv``: each ``step(action)``
+moves the robot and lets every human agent take its kind's scripted action, as ``rollout`` does.
+Importing this module registers one id per shipped scenario (``normsim/CocktailParty-v0``,
+``normsim/HospitalWard-v0``, ``normsim/Marathon-v0``)::
+
+    import gymnasium, normsim.gym
+    env = gymnasium.make("normsim/CocktailParty-v0", objects=5)
+    # or, without the import: gymnasium.make("normsim.gym:normsim/CocktailParty-v0", objects=5)
+
+Spaces
+------
+- ``observation_space``: ``Box(float32, [2 + C])`` = ``[x, y, context...]``, the robot's cell then its
+  context vector (every context field of every entity, kind by kind, each in [0, 1]) -- the
+  ``"observation"`` entry of the PettingZoo robot's observation, without its action mask.
+- ``action_space``: ``Discrete(A)``, the scenario's ``actions`` in file order. A move the grid does
+  not allow (off the grid, across a lane) leaves the robot where it is; ``action_masks()`` (the form
+  sb3-contrib's MaskablePPO reads) and ``info["action_mask"]`` say which moves are allowed.
+- reward: the scenario's domain reward (``domain:`` in the scenario file) of the cell the robot
+  reaches; ``LearnedReward(env, model_folder)`` replaces it by a trained model's learned reward.
+- ``terminated``: the robot reached a terminal goal cell; ``truncated``: the scenario's ``horizon``.
+- ``info``: ``state`` (the robot's cell index), ``context`` (the context vector the next action is
+  taken on), ``action_mask`` and ``domain_reward``; ``masked_action`` when the move was not allowed.
+
+``reset(seed=s)`` plays the same episode (the same guests' wishes and human plans) as
+``rollout(world, seed=...)``'s episode whose seed is ``s``, so policies can be compared episode by episode.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from normsim.worlds import ROBOT, NormEnv, World, make_env, make_world
+
+NAMESPACE = "normsim"
+VERSION = 0
+_CACHE_LIMIT = 100_000  # learned rewards remembered per (cell, context); contexts are few and discrete
+
+
+class RobotEnv(gymnasium.Env):
+    """One scenario's robot as a gymnasium Env; every human agent follows its kind's scripted policy."""
+
+    metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": NormEnv.metadata["render_fps"]}
+
+    def __init__(self, scenario: str | World = "cocktail_party", objects: int | None = None,
+                 render_mode: str | None = None, overrides: dict[str, Any] | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, not {render_mode!r}")
+        settings = {**(overrides or {}), **({} if objects is None else {"objects": int(objects)})}
+        if isinstance(scenario, World):
+            world = make_world(scenario.scenario, **settings) if settings else scenario
+        else:
+            world = make_world(scenario, **settings)
+        self.world = world
+        self.render_mode = render_mode
+        self.normenv: NormEnv = make_env(world, render_mode=render_mode)
+        self.observation_space = self.normenv.observation_space(ROBOT)["observation"]
+        self.action_space = spaces.Discrete(world.mdp.n_actions)
+        self._humans: list[str] = []
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        inner_seed = seed if seed is not None else int(self.np_random.integers(2**63))
+        observations, _ = self.normenv.reset(seed=inner_seed, options=options)
+        self._humans = self.normenv.agents[1:]
+        return self._observation(observations), self._info(0.0)
+
+    def step(self, action):
+        if not self.normenv.agents:
+            raise RuntimeError("the episode has ended: call reset()")
+        actions = {agent: self.normenv.scripted_action(agent) for agent in self.normenv.agents[1:]}
+        actions[ROBOT] = int(action)
+        observations, rewards, terminations, truncations, infos = self.normenv.step(actions)
+        reward = float(rewards[ROBOT])
+        info = self._info(reward)
+        if "masked_action" in infos[ROBOT]:
+            info["masked_action"] = infos[ROBOT]["masked_action"]
+        return self._observation(observations), reward, bool(terminations[ROBOT]), bool(truncations[ROBOT]), info
+
+    def action_masks(self) -> np.ndarray:
+        """``[A]`` bool: the moves the grid allows from the robot's cell now."""
+        return self.world.mdp.valid[self.normenv.state_index].copy()
+
+    def render(self):
+        return self.normenv.render()
+
+    @staticmethod
+    def _observation(observations: dict[str, Any]) -> np.ndarray:
+        return observations[ROBOT]["observation"]
+
+    def _info(self, domain_reward: float) -> dict[str, Any]:
+        return {"state": int(self.normenv.state_index), "context": self.normenv.context(),
+                "action_mask": self.action_masks(), "domain_reward": domain_reward}
+
+
+class LearnedReward(gymnasium.Wrapper):
+    """A ``RobotEnv`` whose reward is a trained model's learned reward instead of the domain's.
+
+    For CNIRL (and any learner with per-function ``rewards()`` and ``activations()``) the reward of
+    acting in cell ``s`` on context ``c`` is ``sum_k alpha_k(s, c) R_k(s)``: the K+1 learned reward
+    maps mixed by the learned activation, the reward the learner's own policy plans on (rewards sit
+    on the state acted in, as in ``normsim.planning``). ``info["learned_reward"]`` holds it too;
+    the domain's stays in ``info["domain_reward"]``.
+    """
+
+    def __init__(self, env: gymnasium.Env, model: str | Path | Any) -> None:
+        super().__init__(env)
+        inner = env.unwrapped
+        if not isinstance(inner, RobotEnv):
+            raise TypeError(f"LearnedReward needs a normsim RobotEnv, got {type(inner).__name__}")
+        if isinstance(model, (str, Path)):
+            from normsim.training import load_model  # torch and the learners only when a model is loaded
+
+            model = load_model(model, inner.world)
+        self.learner = model
+        try:
+            self.reward_maps = np.asarray(model.rewards(), np.float64)  # [K+1, S]
+            model.activations(np.zeros(1, np.int64), np.zeros((1, inner.world.context_size), np.float32))
+        except NotImplementedError:
+            raise TypeError(f"{type(model).__name__} has no per-function rewards and activations to mix") from None
+        self._cache: dict[tuple[int, bytes], float] = {}
+        self._acting: tuple[int, np.ndarray] | None = None
+
+    def reset(self, **kwargs):
+        observation, info = self.env.reset(**kwargs)
+        self._acting = (info["state"], info["context"])
+        return observation, info
+
+    def step(self, action):
+        state, context = self._acting
+        observation, _, terminated, truncated, info = self.env.step(action)
+        reward = self.learned_reward(state, context)
+        info["learned_reward"] = reward
+        self._acting = (info["state"], info["context"])
+        return observation, reward, terminated, truncated, info
+
+    def learned_reward(self, state: int, context: np.ndarray) -> float:
+        """``sum_k alpha_k(state, context) R_k(state)`` (remembered: the activation is a network forward pass)."""
+        key = (int(state), np.asarray(context, np.float32).tobytes())
+        value = self._cache.get(key)
+        if value is None:
+            alpha = self.learner.activations(np.array([state], np.int64), np.asarray(context, np.float32)[None])[0]
+            value = float(alpha @ self.reward_maps[:, state])
+            if len(self._cache) < _CACHE_LIMIT:
+                self._cache[key] = value
+        return value
+
+
+def env_id(scenario: str) -> str:
+    """``cocktail_party`` -> ``normsim/CocktailParty-v0``."""
+    camel = "".join(part.capitalize() for part in re.split(r"[_\W]+", scenario) if part)
+    return f"{NAMESPACE}/{camel}-v{VERSION}"
+
+
+def shipped_scenarios() -> list[str]:
+    from normsim.ontology.scenarios import shipped_root
+
+    return sorted(path.stem for path in (shipped_root() / "scenarios").glob("*.yaml"))
+
+
+def register_envs() -> list[str]:
+    """Register one gymnasium id per shipped scenario (again: a no-op); the ids."""
+    ids = []
+    for scenario in shipped_scenarios():
+        ids.append(env_id(scenario))
+        if ids[-1] not in gymnasium.registry:
+            gymnasium.register(ids[-1], entry_point=f"{__name__}:RobotEnv", kwargs={"scenario": scenario})
+    return ids
+
+
+ENV_IDS = register_envs()
+
+__all__ = ["ENV_IDS", "LearnedReward", "RobotEnv", "env_id", "register_envs"]

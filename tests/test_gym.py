@@ -1,0 +1,107 @@
+"""normsim.gym: the robot as a gymnasium Env (check_env, registered ids, the same episodes as rollout) and the learned reward."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import normsim.gym as normsim_gym
+from normsim.evaluation.rollout import episode_seed, rollout
+from normsim.gym import LearnedReward, RobotEnv, env_id
+from normsim.worlds import make_world
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = sorted(path.stem for path in (ROOT / "scenarios").glob("*.yaml"))
+
+
+def test_every_shipped_scenario_is_registered():
+    assert sorted(normsim_gym.ENV_IDS) == sorted(env_id(name) for name in SHIPPED)
+    assert env_id("cocktail_party") == "normsim/CocktailParty-v0" and env_id("hospital_ward") == "normsim/HospitalWard-v0"
+
+
+@pytest.mark.parametrize("scenario", SHIPPED)
+def test_check_env_passes(scenario):
+    with_render = gymnasium.make(env_id(scenario), objects=2, render_mode="rgb_array").unwrapped  # with its spec
+    check_env(with_render)  # renders too, in every render mode (an RGB frame, ANSI text)
+    check_env(RobotEnv(scenario, objects=1), skip_render_check=True)
+
+
+@pytest.mark.parametrize("scenario", SHIPPED)
+def test_gymnasium_make_builds_each_id_with_its_objects(scenario):
+    env = gymnasium.make(env_id(scenario), objects=3)
+    world = env.unwrapped.world
+    assert world.scenario.name == scenario and world.scenario.objects == 3
+    assert env.observation_space.shape == (2 + world.context_size,) and env.action_space.n == world.mdp.n_actions
+    observation, info = env.reset(seed=0)
+    assert env.observation_space.contains(observation)
+    assert np.array_equal(observation[2:], info["context"]) and info["action_mask"].dtype == bool
+    assert tuple(observation[:2]) == tuple(world.mdp.cells[info["state"]])
+
+
+def test_the_party_at_five_guests():
+    env = gymnasium.make("normsim/CocktailParty-v0", objects=5)
+    assert env.unwrapped.world.scenario.objects == 5 and env.observation_space.shape[0] == 2 + env.unwrapped.world.context_size
+
+
+def test_reset_seed_plays_rollouts_episode():
+    """The expert's recorded actions, replayed here from the same episode seed, visit the same cells and contexts."""
+    world = make_world("cocktail_party", objects=3)
+    demos = rollout(world, episodes=2, seed=7, record=True).demos
+    env = RobotEnv(world)
+    for episode in range(2):
+        steps = slice(demos.offsets[episode], demos.offsets[episode + 1])
+        observation, info = env.reset(seed=episode_seed(7, episode))
+        states, contexts = [], []
+        for action in demos.actions[steps]:
+            states.append(info["state"])
+            contexts.append(info["context"])
+            observation, reward, terminated, truncated, info = env.step(action)
+        assert np.array_equal(states, demos.states[steps]) and np.array_equal(np.stack(contexts), demos.contexts[steps])
+        assert terminated or truncated
+
+
+class _Learned:
+    """A stand-in learner with known reward maps and activations (so the mixture can be checked by hand)."""
+
+    def __init__(self, n_rewards: int, n_states: int, context_size: int):
+        self.maps = np.arange(n_rewards * n_states, dtype=np.float64).reshape(n_rewards, n_states) / n_states
+        self.context_size = context_size
+
+    def rewards(self):
+        return self.maps
+
+    def activations(self, states, contexts):
+        weights = np.column_stack([1.0 + contexts.sum(1), np.ones((len(states), self.maps.shape[0] - 1))])
+        return weights / weights.sum(1, keepdims=True)
+
+
+def test_learned_reward_mixes_the_maps_by_the_activation_of_the_cell_acted_in():
+    inner = RobotEnv("cocktail_party", objects=2)
+    fake = _Learned(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.context_size)
+    env = LearnedReward(inner, fake)
+    _, info = env.reset(seed=3)
+    for action in [0, 2, 0, 2, 4]:
+        state, context = info["state"], info["context"]
+        alpha = fake.activations(np.array([state]), context[None])[0]
+        _, reward, _, _, info = env.step(action)
+        assert reward == pytest.approx(alpha @ fake.maps[:, state]) and info["learned_reward"] == reward
+        assert "domain_reward" in info
+
+
+def test_learned_reward_loads_a_model_folder(tmp_path):
+    from normsim.training import TrainConfig, train
+
+    world = make_world("cocktail_party", objects=1)
+    demos = rollout(world, episodes=5, seed=0, record=True).demos
+    learner = train(world, demos, tmp_path / "model", TrainConfig(iterations=2, pictures=False, progress=False))
+    env = LearnedReward(RobotEnv(world), tmp_path / "model")
+    check_env(env, skip_render_check=True)
+    _, info = env.reset(seed=0)
+    state, context = info["state"], info["context"]
+    _, reward, *_ = env.step(0)
+    alpha = learner.activations(np.array([state]), context[None])[0]
+    assert reward == pytest.approx(float(alpha @ learner.rewards()[:, state]))
+    assert np.isfinite(reward)
