@@ -40,7 +40,7 @@ from normsim.worlds import ROBOT, NormEnv, World, make_env, make_world
 
 NAMESPACE = "normsim"
 VERSION = 0
-_CACHE_LIMIT = 100_000  # learned rewards remembered per (cell, context); contexts are few and discrete
+_CACHE_LIMIT = 10_000  # contexts whose learned reward maps are remembered (a context is a few 0/1 fields)
 
 
 class RobotEnv(gymnasium.Env):
@@ -105,8 +105,10 @@ class LearnedReward(gymnasium.Wrapper):
     For CNIRL (and any learner with per-function ``rewards()`` and ``activations()``) the reward of
     acting in cell ``s`` on context ``c`` is ``sum_k alpha_k(s, c) R_k(s)``: the K+1 learned reward
     maps mixed by the learned activation, the reward the learner's own policy plans on (rewards sit
-    on the state acted in, as in ``normsim.planning``). ``info["learned_reward"]`` holds it too;
-    the domain's stays in ``info["domain_reward"]``.
+    on the state acted in, as in ``normsim.planning``). A step that ends the episode in an absorbing
+    goal cell also earns what the planner counts for staying there for ever,
+    ``gamma / (1 - gamma) * r(goal, c)`` (the scenario's ``gamma``). ``info["learned_reward"]`` holds
+    the step's reward too; the domain's stays in ``info["domain_reward"]``.
     """
 
     def __init__(self, env: gymnasium.Env, model: str | Path | Any) -> None:
@@ -124,7 +126,7 @@ class LearnedReward(gymnasium.Wrapper):
             model.activations(np.zeros(1, np.int64), np.zeros((1, inner.world.context_size), np.float32))
         except NotImplementedError:
             raise TypeError(f"{type(model).__name__} has no per-function rewards and activations to mix") from None
-        self._cache: dict[tuple[int, bytes], float] = {}
+        self._cache: dict[bytes, np.ndarray] = {}
         self._acting: tuple[int, np.ndarray] | None = None
 
     def reset(self, **kwargs):
@@ -136,20 +138,30 @@ class LearnedReward(gymnasium.Wrapper):
         state, context = self._acting
         observation, _, terminated, truncated, info = self.env.step(action)
         reward = self.learned_reward(state, context)
+        if terminated:  # an absorbing goal: the rest of the planner's infinite horizon, there
+            gamma = self.env.unwrapped.world.scenario.gamma
+            reward += gamma / (1.0 - gamma) * self.learned_reward(info["state"], info["context"])
         info["learned_reward"] = reward
         self._acting = (info["state"], info["context"])
         return observation, reward, terminated, truncated, info
 
     def learned_reward(self, state: int, context: np.ndarray) -> float:
-        """``sum_k alpha_k(state, context) R_k(state)`` (remembered: the activation is a network forward pass)."""
-        key = (int(state), np.asarray(context, np.float32).tobytes())
-        value = self._cache.get(key)
-        if value is None:
-            alpha = self.learner.activations(np.array([state], np.int64), np.asarray(context, np.float32)[None])[0]
-            value = float(alpha @ self.reward_maps[:, state])
+        """``sum_k alpha_k(state, context) R_k(state)``."""
+        return float(self.rewards_on(context)[state])
+
+    def rewards_on(self, context: np.ndarray) -> np.ndarray:
+        """``[S]``: the learned reward of every cell on ``context``, one batched forward pass per context
+        (remembered: contexts are few, while the activation network costs more than a step of the env)."""
+        context = np.asarray(context, np.float32)
+        key = context.tobytes()
+        rewards = self._cache.get(key)
+        if rewards is None:
+            states = np.arange(self.reward_maps.shape[1], dtype=np.int64)
+            alpha = self.learner.activations(states, np.broadcast_to(context, (len(states), len(context))))  # [S, K+1]
+            rewards = np.einsum("sk,ks->s", alpha, self.reward_maps)
             if len(self._cache) < _CACHE_LIMIT:
-                self._cache[key] = value
-        return value
+                self._cache[key] = rewards
+        return rewards
 
 
 def env_id(scenario: str) -> str:

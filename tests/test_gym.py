@@ -105,3 +105,20 @@ def test_learned_reward_loads_a_model_folder(tmp_path):
     alpha = learner.activations(np.array([state]), context[None])[0]
     assert reward == pytest.approx(float(alpha @ learner.rewards()[:, state]))
     assert np.isfinite(reward)
+
+
+def test_learned_reward_counts_the_absorbing_goal_at_the_end():
+    inner = RobotEnv("cocktail_party", objects=1)
+    fake = _Learned(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.context_size)
+    env = LearnedReward(inner, fake)
+    _, info = env.reset(seed=0)
+    mdp, goal = inner.world.mdp, tuple(inner.world.scenario.domain.goal[0])
+    terminated = False
+    while not terminated:  # walk right, then up, to the kitchen
+        x, y = mdp.cells[info["state"]]
+        state, context = info["state"], info["context"]
+        _, reward, terminated, truncated, info = env.step(0 if x < goal[0] else 2)
+        assert not truncated
+    gamma = inner.world.scenario.gamma
+    expected = env.learned_reward(state, context) + gamma / (1 - gamma) * env.learned_reward(info["state"], info["context"])
+    assert tuple(mdp.cells[info["state"]]) == goal and reward == pytest.approx(expected)

@@ -11,6 +11,9 @@ inner step), then judges the robot's arrival (after it). The robot's ``infos`` t
         "active": [{"norm": "serve_guest", "entity": 1}, ...],   # instances active when the robot acted
     }
 
+``entity`` is one numbering in both lists: the entity's index within its kind (the ``k`` of
+``serve_guest[k]`` and of the agent ``guest_k``), ``None`` for a norm without ``for_each``.
+
 Each activation period ends ``fulfilled``, ``violated`` (a prohibition reached, or an
 obligation's deadline passed) or ``dropped`` (an obligation deactivated before either);
 ``used`` names a permission that lifted a prohibition the robot would have violated there.
@@ -87,7 +90,7 @@ class ComplianceWrapper(BaseParallelWrapper):
         instances = self.judge_world.instances
         infos.setdefault(ROBOT, {})["norms"] = {
             "events": [{"event": what, "norm": norm, "entity": entity} for what, norm, entity in events],
-            "active": [{"norm": instances[j].norm.id, "entity": instances[j].entity} for j in np.flatnonzero(active)],
+            "active": [{"norm": instances[j].norm.id, "entity": instances[j].local} for j in np.flatnonzero(active)],
         }
         return observations, rewards, terminations, truncations, infos
 
