@@ -26,10 +26,19 @@ def cmd_demos(args: argparse.Namespace) -> int:
     from normsim.evaluation.rollout import rollout
     from normsim.provenance import demos_provenance
 
-    output_file(args.out, overwrite=args.overwrite)
+    if args.format == "minari":
+        from normsim.minari_data import check_dataset_id, save_minari
+
+        check_dataset_id(args.out, overwrite=args.overwrite)
+    else:
+        output_file(args.out, overwrite=args.overwrite)
     world = cliargs.world(args)
     result = rollout(world, episodes=args.episodes, seed=args.seed, record=True, progress=True)
-    save_demonstrations(replace(result.demos, provenance=demos_provenance(world)), args.out)
+    demos = replace(result.demos, provenance=demos_provenance(world))
+    if args.format == "minari":
+        save_minari(world, demos, args.out, overwrite=args.overwrite)
+    else:
+        save_demonstrations(demos, args.out)
     print(f"{args.out}: {args.episodes} episodes, {result.demos.n_steps} steps of {world.scenario.name} "
           f"({cliargs.objects(world)}), seed {args.seed}")
     print_rates("expert", result.metrics)
@@ -100,7 +109,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from normsim.demos import load_demonstrations
+    from normsim.minari_data import read_demonstrations as load_demonstrations  # a .npz or a Minari dataset
     from normsim.training import TrainConfig, TrainingInterrupted, check_demonstrations, check_provenance, train
 
     if args.resume and args.overwrite:
@@ -290,7 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     cliargs.scenario_args(p)
     p.add_argument("--episodes", type=count(1), default=200)
     p.add_argument("--seed", type=seed, default=0)
-    p.add_argument("--out", required=True, help="the .npz file to write")
+    p.add_argument("--out", required=True, help="the .npz file to write, or with --format minari a Minari dataset id")
+    p.add_argument("--format", choices=("npz", "minari"), default="npz",
+                   help="npz: normsim's file; minari: a Minari dataset in $MINARI_DATASETS_PATH (pip install 'normsim[data]')")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
 
     p = sub.add_parser("rollout", help="run multi-agent episodes with a policy per agent")
@@ -306,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="fit a learner to demonstrations")
     cliargs.scenario_args(p)
     p.add_argument("--learner", default="cnirl", help="see `normsim learners`")
-    p.add_argument("--demos", required=True, help="a file written by `normsim demos`")
+    p.add_argument("--demos", required=True, help="a file written by `normsim demos`, or a Minari dataset (id or folder)")
     p.add_argument("--iterations", type=count(0), default=300)
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", required=True, help="the model folder (refused if it holds a model: see --resume, --overwrite)")
