@@ -4,10 +4,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from normsim import cliargs
+from normsim import cliargs, clihelp
 from normsim.cliargs import count, output_file, output_folder, print_rates, seed
 from normsim.errors import MAX_LINE, NormsimError, bounded
 
@@ -102,7 +103,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
         cliargs.print_meanings(world)
         for norm_id, row in result.norms.items():
             print(f"  {norm_id:<20} {row['modality']:<12} activated {row['activated']:>5}  "
-                  f"fulfilled {row['fulfilled']:>5}  violated {row['violated']:>5}")
+                  f"fulfilled {row['fulfilled']:>5}  violated {row['violated']:>5}  dropped {row['dropped']:>5}")
         if args.render:
             print(f"episode 0 saved to {args.render}")
     return 0
@@ -115,13 +116,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume and args.overwrite:
         raise NormsimError("--resume continues the model, --overwrite moves it aside: choose one", field="--overwrite")
     output_folder(args.out)
+    hyperparameters = clihelp.learner_hyperparameters(args.hp, [args.learner]).get(args.learner, {})  # before any work
+    started = time.time()
     world = cliargs.world(args)
     demos = load_demonstrations(args.demos)
     check_demonstrations(demos, world, source=args.demos)  # (train checks them too; here the file is named)
     check_provenance(demos, world, source=args.demos, force=args.force)
     config = TrainConfig(learner=args.learner, iterations=args.iterations, seed=args.seed, eval_every=args.eval_every,
                          eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
-                         hyperparameters=cliargs.hyperparameters(args.hp))
+                         hyperparameters=tuple(hyperparameters.items()))
     try:
         learner = train(world, demos, args.out, config, resume=args.resume, force=args.force,
                         if_exists="overwrite" if args.overwrite else "refuse")
@@ -134,6 +137,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"normsim: interrupted; {saved}", file=sys.stderr)
         return 130
     print(f"{args.out}: {learner.name} trained for {learner.iteration} iterations on {demos.n_episodes} demonstrations")
+    clihelp.print_written(args.out, started)
     return 0
 
 
@@ -166,11 +170,7 @@ def cmd_export_norms(args: argparse.Namespace) -> int:
 
 
 def cmd_learners(args: argparse.Namespace) -> int:
-    from normsim.learners import available_learners
-
-    for name, cls in available_learners().items():
-        print(f"{name:<12} {cls.description}")
-    return 0
+    return clihelp.print_learners(args.name)
 
 
 def cmd_quickstart(args: argparse.Namespace) -> int:
@@ -233,28 +233,15 @@ def _sweep_options(args: argparse.Namespace):
     return SweepOptions(executor=args.executor, address=args.address, resume=args.resume, retries=args.retries)
 
 
-def _learner_hyperparameters(items: list[str] | None) -> dict[str, dict[str, Any]]:
-    """``--hp LEARNER.NAME=VALUE`` for a sweep: each learner its own hyperparameters."""
-    out: dict[str, dict[str, Any]] = {}
-    for key, value in cliargs.hyperparameters(items):
-        learner, dot, name = key.partition(".")
-        if not dot or not learner or not name:
-            raise NormsimError(f"expected LEARNER.NAME=VALUE, got {key!r}", field="--hp")
-        out.setdefault(learner, {})[name] = value
-    return out
-
-
 def cmd_sweep(args: argparse.Namespace) -> int:
     from normsim.experiments.compare import Grid, run
 
-    hyperparameters = _learner_hyperparameters(args.hp)
-    stray = sorted(set(hyperparameters) - set(args.learner))
-    if stray:
-        raise NormsimError(f"--hp for {', '.join(stray)}, which is not a --learner of this sweep", field="--hp")
     unique = lambda values: list(dict.fromkeys(values))  # noqa: E731  (--seeds 0 0 is one seed)
+    hyperparameters = clihelp.learner_hyperparameters(args.hp, unique(args.learner))
+    overrides = clihelp.sweep_overrides(args.set, unique(args.scenario))
     grid = Grid(scenarios=unique(args.scenario), learners=unique(args.learner), objects=unique(args.objects),
                 seeds=unique(args.seeds), demos=args.demos, iterations=args.iterations, eval_every=args.eval_every,
-                eval_episodes=args.eval_episodes, hyperparameters=hyperparameters)
+                eval_episodes=args.eval_episodes, hyperparameters=hyperparameters, overrides=overrides)
     _sweep_folder(args.out)
     paths, result = run(grid, args.out, _sweep_options(args))
     for path in paths:
@@ -329,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="move a model already in --out aside (to OUT.old-TIME), then train")
     p.add_argument("--force", action="store_true",
                    help="resume (or train) although demos, scenario or learner settings differ from the recorded ones")
-    p.add_argument("--hp", action="append", metavar="NAME=VALUE", help="a learner hyperparameter")
+    p.add_argument("--hp", action="append", metavar="NAME=VALUE", help=HP_HELP)
 
     p = sub.add_parser("evaluate", help="score a trained model beside the expert on held-out episodes")
     cliargs.scenario_args(p)
@@ -342,7 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_export_parser(sub)
 
-    sub.add_parser("learners", help="list the learners (built in and installed)")
+    p = sub.add_parser("learners", help="list the learners (built in and installed), or one learner's settings")
+    p.add_argument("name", nargs="?", help="a learner: list its settings with type, default and meaning")
 
     p = sub.add_parser("quickstart", help="a small end-to-end run: demonstrations, CNIRL, evaluation")
     p.add_argument("--out", default="runs/quickstart")
@@ -365,10 +353,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=count(0), default=100)
     p.add_argument("--eval-every", type=count(0), default=0, metavar="K", help="0: evaluate after the last iteration only")
     p.add_argument("--eval-episodes", type=count(1), default=50)
-    p.add_argument("--hp", action="append", metavar="LEARNER.NAME=VALUE", help="a learner's hyperparameter")
+    p.add_argument("--hp", action="append", metavar="NAME=VALUE", help=HP_HELP + "; LEARNER.NAME=VALUE: for that learner only")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a value of every scenario, e.g. gamma=0.9")
     p.add_argument("--out", required=True)
     _executor_args(p)
-    return parser
+    return clihelp.explain(parser)  # every option's default in --help
+
+
+HP_HELP = "repeatable: a learner setting as a YAML value (see `normsim learners NAME`)"
 
 
 def _executor_args(p: argparse.ArgumentParser) -> None:

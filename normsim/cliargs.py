@@ -45,8 +45,12 @@ def _integer(text: str) -> int:
 
 
 def scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="a scenario name (cocktail_party, marathon) or a scenario file's path")
-    p.add_argument("--objects", type=count(1), help="number of guests or supply locations")
+    from normsim.ontology.scenarios import known_scenarios
+
+    names = ", ".join(known_scenarios()) or "none found here"
+    p.add_argument("scenario", help=f"a scenario name ({names}) or a scenario file's path")
+    p.add_argument("--objects", type=count(1), help="the scenario's number of objects (its file's `objects:`, "
+                                                     "e.g. guests or patients); default: the file's")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value, e.g. gamma=0.9")
 
 

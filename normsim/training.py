@@ -214,12 +214,17 @@ def build_learner(world: World, name: str, seed: int, hyperparameters: dict[str,
             return NormsimError(message, field=f"--{'learner' if field == 'learner' else 'hp'}")
         return CheckpointError(message, file=source, field=field)
 
+    from normsim.learners.settings import unknown_setting
+
     try:
         cls = get_learner(name)
     except ValueError as error:
         raise fail("learner", str(error)) from None
     if not isinstance(hyperparameters, dict) or not all(isinstance(k, str) for k in hyperparameters):
         raise fail("hyperparameters", f"{name}: hyperparameters must map names to values, got {str(hyperparameters)[:120]}")
+    unknown = unknown_setting(cls, hyperparameters)  # a typo named, with the valid names
+    if unknown:
+        raise fail("hyperparameters", f"{name}: {unknown}")
     defaults = _defaults(cls)
     for key, value in hyperparameters.items():
         problem = _hyperparameter_problem(key, value, defaults[key]) if key in defaults else None

@@ -35,11 +35,12 @@ class Grid:
     eval_every: int = 0  # 0: evaluate once, after the last iteration
     eval_episodes: int = 50
     hyperparameters: dict[str, dict[str, Any]] = field(default_factory=dict)  # learner -> its hyperparameters
+    overrides: dict[str, Any] = field(default_factory=dict)  # the scenarios' --set values, for every job
 
     def jobs(self) -> list[Job]:
         return [train_job(scenario, learner, n, seed, demos=self.demos, iterations=self.iterations,
                           eval_every=self.eval_every or self.iterations, eval_episodes=self.eval_episodes,
-                          hyperparameters=self.hyperparameters.get(learner))
+                          hyperparameters=self.hyperparameters.get(learner), overrides=self.overrides)
                 for scenario in self.scenarios for learner in self.learners for n in self.objects for seed in self.seeds]
 
 

@@ -29,11 +29,15 @@ def world_and_demos(job: Job):
 
 
 def train_job(scenario: str, learner: str, objects: int, seed: int, *, demos: int, iterations: int, eval_every: int,
-              eval_episodes: int, hyperparameters: dict[str, Any] | None = None, pictures: bool = False) -> Job:
-    """A ``train`` job: the one place that spells out the settings ``train_task`` reads."""
-    return Job("train", scenario, learner, objects, seed,
-               {"demos": demos, "iterations": iterations, "eval_every": eval_every, "eval_episodes": eval_episodes,
-                "hyperparameters": dict(hyperparameters or {}), "pictures": pictures})
+              eval_episodes: int, hyperparameters: dict[str, Any] | None = None, pictures: bool = False,
+              overrides: dict[str, Any] | None = None) -> Job:
+    """A ``train`` job: the one place that spells out the settings ``train_task`` reads
+    (``overrides``: the scenario's ``--set`` values, recorded only when given, so other jobs keep their ids)."""
+    settings = {"demos": demos, "iterations": iterations, "eval_every": eval_every, "eval_episodes": eval_episodes,
+                "hyperparameters": dict(hyperparameters or {}), "pictures": pictures}
+    if overrides:
+        settings["overrides"] = dict(overrides)
+    return Job("train", scenario, learner, objects, seed, settings)
 
 
 def train_task(job: Job, workdir: Path) -> dict[str, Any]:

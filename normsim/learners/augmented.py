@@ -474,6 +474,13 @@ class AugmentedLearner(Learner):
 
     STATE_FORMAT: ClassVar[str]
     STATE_VERSION: ClassVar[int] = 1
+    setting_help: ClassVar[dict[str, str]] = {
+        "representation": "the augmented MDP's transitions: sparse (a matrix) or factored (per entity)",
+        "pseudo_count": "add-k smoothing of the context model's counts",
+        "max_states": "refuse an augmented MDP of more cell x context states",
+        "max_gib": "refuse transitions that need more memory (GiB)",
+        "dtype": "float64 or float32 tensors",
+    }
 
     def __init__(self, problem: LearningProblem, own: dict[str, Any], *, seed: int = 0, representation: str = "sparse",
                  pseudo_count: float = 1.0, max_states: int = DEFAULT_MAX_STATES,
@@ -630,6 +637,15 @@ class LinearContextRewardLearner(AugmentedLearner):
     Subclasses define ``_solve(record, init) -> Q`` and ``train_step``; this class owns the
     parameters, the warm start of the soft value iteration, acting, and the checkpoint.
     """
+
+    setting_help: ClassVar[dict[str, str]] = {
+        "lr": "Adam step size of the reward weights",
+        "l2": "L2 penalty on the weights",
+        "theta_init": "standard deviation of the weights' random start (0: all zero)",
+        "vi_tol": "tolerance of the soft value iteration",
+        "vi_max_iter": "most value-iteration steps per solve",
+        "anderson": "Anderson (secant) memory of the value iteration (0: plain sweeps)",
+    }
 
     def __init__(self, problem: LearningProblem, own: dict[str, Any], *, seed: int = 0, lr: float = 0.05,
                  l2: float = 0.0, theta_init: float = 0.0, vi_tol: float = 1e-6, vi_max_iter: int = 1000,

@@ -34,6 +34,16 @@ class Learner(abc.ABC):
 
     name: ClassVar[str]
     description: ClassVar[str]  # one line, shown by `normsim learners`
+    # What each constructor keyword means, for `normsim learners NAME` (names, types and defaults come
+    # from the signature: normsim.learners.settings); subclasses add theirs, merged over the bases.
+    setting_help: ClassVar[dict[str, str]] = {}
+
+    @classmethod
+    def settings(cls) -> list:
+        """This learner's settings (``--hp`` names) with type, default and meaning."""
+        from normsim.learners.settings import learner_settings
+
+        return learner_settings(cls)
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, **hyperparameters: Any) -> None:
         self.problem = problem

@@ -49,6 +49,17 @@ _ESTIMATES = ("map", "mean")
 class BIRL(AugmentedLearner):
     name: ClassVar[str] = "birl"
     description: ClassVar[str] = "Bayesian IRL (PolicyWalk MCMC with policy iteration) on the context-augmented MDP"
+    setting_help: ClassVar[dict[str, str]] = {
+        "delta": "grid step of the reward weights (one proposal moves one weight by +-delta)",
+        "r_max": "the weights stay in [-r_max, r_max]",
+        "prior": "uniform (on the box) or gaussian (prior_std, zero mean)",
+        "prior_std": "standard deviation of the gaussian prior",
+        "estimate": "map: the most likely point seen; mean: the chain's running mean",
+        "proposals_per_step": "MCMC proposals per iteration",
+        "init": "the chain's start: random (a grid point) or zero",
+        "eval_tol": "tolerance of each policy evaluation (BiCGSTAB)",
+        "max_policy_rounds": "most policy-iteration rounds per proposal",
+    }
     STATE_FORMAT: ClassVar[str] = "normsim.birl"
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, delta: float = 0.5, r_max: float = 4.0,

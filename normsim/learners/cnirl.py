@@ -104,6 +104,23 @@ def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
 class CNIRL(Learner):
     name: ClassVar[str] = "cnirl"
     description: ClassVar[str] = "Context-sensitive norm IRL: K+1 linear rewards, an MLP activation over them, one batched soft VI per step"
+    setting_help: ClassVar[dict[str, str]] = {
+        "lr_theta": "Adam step size of the reward weights theta",
+        "lr_alpha": "Adam step size of the activation network",
+        "l2": "L2 penalty on every parameter",
+        "hidden": "hidden layer widths of the activation network",
+        "nonlinearity": "the activation network's nonlinearity (tanh, relu, ...)",
+        "theta_init": "standard deviation of the reward weights' random start",
+        "dtype": "float64 or float32 tensors",
+        "vi_tol": "tolerance of the soft value iteration",
+        "adjoint_tol": "tolerance of the gradient's (adjoint) solve",
+        "vi_max_iter": "most value-iteration steps per solve",
+        "anderson": "Anderson (secant) memory of the value iteration (0: plain sweeps)",
+        "extrapolate": "warm-start each solve from the last two, extrapolated",
+        "structured": "the norm file as a prior: own-entity features only, signs by modality",
+        "batch_size": "demonstration steps per minibatch (null: the full batch)",
+        "activation": "joint: one network over the whole context; per_entity: one per entity kind",
+    }
 
     def __init__(
         self,

@@ -42,6 +42,10 @@ from normsim.worlds.tabular import LearningProblem
 class MaxEntIRL(LinearContextRewardLearner):
     name: ClassVar[str] = "maxent"
     description: ClassVar[str] = "MaxEnt-style IRL on the context-augmented MDP (stationary discounted policy, feature matching, one reward per context)"
+    setting_help: ClassVar[dict[str, str]] = {
+        "horizon": "steps of the visitation count (null: the longest demonstration + 1)",
+        "discount_visitation": "count step t with weight gamma^t instead of 1",
+    }
     STATE_FORMAT: ClassVar[str] = "normsim.maxent"
 
     def __init__(self, problem: LearningProblem, *, horizon: int | None = None, discount_visitation: bool = False,

@@ -9,6 +9,8 @@ from normsim.learners import Learner
 class CountingLearner(Learner):
     name: ClassVar[str] = "counting"
     description: ClassVar[str] = "Example plug-in: smoothed action counts per (cell, context)"
+    # `normsim learners counting` lists each keyword below with its type and default, and this meaning.
+    setting_help: ClassVar[dict[str, str]] = {"smoothing": "pseudo-count added to every valid action's count"}
 
     def __init__(self, problem, *, seed: int = 0, smoothing: float = 0.1) -> None:
         super().__init__(problem, seed=seed, smoothing=smoothing)  # hyperparameters go to model.json
