@@ -40,7 +40,7 @@ from normsim.worlds import ROBOT, NormEnv, World, make_env, make_world
 
 NAMESPACE = "normsim"
 VERSION = 0
-_CACHE_LIMIT = 10_000  # contexts whose learned reward maps are remembered (a context is a few 0/1 fields)
+_CACHE_LIMIT = 2_000  # contexts whose activations are remembered (a context is a few 0/1 fields)
 
 
 class RobotEnv(gymnasium.Env):
@@ -102,13 +102,15 @@ class RobotEnv(gymnasium.Env):
 class LearnedReward(gymnasium.Wrapper):
     """A ``RobotEnv`` whose reward is a trained model's learned reward instead of the domain's.
 
-    For CNIRL (and any learner with per-function ``rewards()`` and ``activations()``) the reward of
-    acting in cell ``s`` on context ``c`` is ``sum_k alpha_k(s, c) R_k(s)``: the K+1 learned reward
-    maps mixed by the learned activation, the reward the learner's own policy plans on (rewards sit
-    on the state acted in, as in ``normsim.planning``). A step that ends the episode in an absorbing
-    goal cell also earns what the planner counts for staying there for ever,
-    ``gamma / (1 - gamma) * r(goal, c)`` (the scenario's ``gamma``). ``info["learned_reward"]`` holds
-    the step's reward too; the domain's stays in ``info["domain_reward"]``.
+    For CNIRL (and any learner with per-function ``rewards()`` and ``activations()``) the step from
+    cell ``s`` on context ``c`` to cell ``s'`` earns ``sum_k alpha_k(s, c) R_k(s')``: the K+1 learned
+    reward maps at the cell reached, mixed by the activation the robot acted on. That is how the
+    learner's own policy weighs a move (``Qbar(s, a | c) = sum_k alpha_k(s, c) Q_k(s, a)``, where
+    ``Q_k(s, a) = R_k(s) + gamma V_k(s')`` differs between actions only through what they reach).
+    Mixing at the cell acted in instead (``alpha(s', c') R(s')``) pays a served guest's cell with
+    the activation that follows the serving, and an RL agent then learned to skip the guests
+    (party, 5 guests: help 0.011 against the expert's 0.985). ``info["learned_reward"]`` holds the
+    step's reward too; the domain's stays in ``info["domain_reward"]``.
     """
 
     def __init__(self, env: gymnasium.Env, model: str | Path | Any) -> None:
@@ -137,31 +139,27 @@ class LearnedReward(gymnasium.Wrapper):
     def step(self, action):
         state, context = self._acting
         observation, _, terminated, truncated, info = self.env.step(action)
-        reward = self.learned_reward(state, context)
-        if terminated:  # an absorbing goal: the rest of the planner's infinite horizon, there
-            gamma = self.env.unwrapped.world.scenario.gamma
-            reward += gamma / (1.0 - gamma) * self.learned_reward(info["state"], info["context"])
+        reward = self.learned_reward(state, context, info["state"])
         info["learned_reward"] = reward
         self._acting = (info["state"], info["context"])
         return observation, reward, terminated, truncated, info
 
-    def learned_reward(self, state: int, context: np.ndarray) -> float:
-        """``sum_k alpha_k(state, context) R_k(state)``."""
-        return float(self.rewards_on(context)[state])
+    def learned_reward(self, state: int, context: np.ndarray, reached: int) -> float:
+        """``sum_k alpha_k(state, context) R_k(reached)``."""
+        return float(self.activations_on(context)[state] @ self.reward_maps[:, reached])
 
-    def rewards_on(self, context: np.ndarray) -> np.ndarray:
-        """``[S]``: the learned reward of every cell on ``context``, one batched forward pass per context
+    def activations_on(self, context: np.ndarray) -> np.ndarray:
+        """``[S, K+1]``: the activation of every cell on ``context``, one batched forward pass per context
         (remembered: contexts are few, while the activation network costs more than a step of the env)."""
         context = np.asarray(context, np.float32)
         key = context.tobytes()
-        rewards = self._cache.get(key)
-        if rewards is None:
+        alpha = self._cache.get(key)
+        if alpha is None:
             states = np.arange(self.reward_maps.shape[1], dtype=np.int64)
-            alpha = self.learner.activations(states, np.broadcast_to(context, (len(states), len(context))))  # [S, K+1]
-            rewards = np.einsum("sk,ks->s", alpha, self.reward_maps)
+            alpha = self.learner.activations(states, np.broadcast_to(context, (len(states), len(context))))
             if len(self._cache) < _CACHE_LIMIT:
-                self._cache[key] = rewards
-        return rewards
+                self._cache[key] = alpha
+        return alpha
 
 
 def env_id(scenario: str) -> str:

@@ -78,16 +78,16 @@ class _Learned:
         return weights / weights.sum(1, keepdims=True)
 
 
-def test_learned_reward_mixes_the_maps_by_the_activation_of_the_cell_acted_in():
+def test_learned_reward_mixes_the_maps_of_the_cell_reached_by_the_activation_acted_on():
     inner = RobotEnv("cocktail_party", objects=2)
     fake = _Learned(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.context_size)
     env = LearnedReward(inner, fake)
     _, info = env.reset(seed=3)
-    for action in [0, 2, 0, 2, 4]:
+    for action in [0, 2, 0, 2, 4, 1]:
         state, context = info["state"], info["context"]
         alpha = fake.activations(np.array([state]), context[None])[0]
         _, reward, _, _, info = env.step(action)
-        assert reward == pytest.approx(alpha @ fake.maps[:, state]) and info["learned_reward"] == reward
+        assert reward == pytest.approx(alpha @ fake.maps[:, info["state"]]) and info["learned_reward"] == reward
         assert "domain_reward" in info
 
 
@@ -101,24 +101,7 @@ def test_learned_reward_loads_a_model_folder(tmp_path):
     check_env(env, skip_render_check=True)
     _, info = env.reset(seed=0)
     state, context = info["state"], info["context"]
-    _, reward, *_ = env.step(0)
+    _, reward, _, _, info = env.step(0)
     alpha = learner.activations(np.array([state]), context[None])[0]
-    assert reward == pytest.approx(float(alpha @ learner.rewards()[:, state]))
+    assert reward == pytest.approx(float(alpha @ learner.rewards()[:, info["state"]]))
     assert np.isfinite(reward)
-
-
-def test_learned_reward_counts_the_absorbing_goal_at_the_end():
-    inner = RobotEnv("cocktail_party", objects=1)
-    fake = _Learned(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.context_size)
-    env = LearnedReward(inner, fake)
-    _, info = env.reset(seed=0)
-    mdp, goal = inner.world.mdp, tuple(inner.world.scenario.domain.goal[0])
-    terminated = False
-    while not terminated:  # walk right, then up, to the kitchen
-        x, y = mdp.cells[info["state"]]
-        state, context = info["state"], info["context"]
-        _, reward, terminated, truncated, info = env.step(0 if x < goal[0] else 2)
-        assert not truncated
-    gamma = inner.world.scenario.gamma
-    expected = env.learned_reward(state, context) + gamma / (1 - gamma) * env.learned_reward(info["state"], info["context"])
-    assert tuple(mdp.cells[info["state"]]) == goal and reward == pytest.approx(expected)

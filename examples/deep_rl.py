@@ -1,0 +1,171 @@
+"""A learned norm drives another agent: Stable-Baselines3 trained ONLY on CNIRL's learned reward.
+
+    pip install -c constraints.txt -e ".[rl]"
+    python examples/deep_rl.py                       # the cocktail party at 5 guests, PPO
+    python examples/deep_rl.py --algo dqn --timesteps 300000
+
+1. 200 expert demonstrations of the party (seed 0) and CNIRL on them (300 iterations, seed 0).
+2. PPO (or DQN) on ``normsim.gym``'s robot env whose reward is CNIRL's learned reward
+   (``LearnedReward``): the domain reward and the norm file are never shown to it.
+3. Both the deep-RL policy and the norm expert are judged by ``ComplianceWrapper`` on the same
+   200 held-out episodes (seed 1; training episodes draw other seeds), with the scenario's rates.
+
+It writes a JSON row (``--results``, by default ``benchmarks/results/deep_rl.json``) with the rates,
+the bar (help >= 0.9 x the expert's, avoid failure <= the expert's + 0.05) and the training wall time.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+HELP_RATIO, AVOID_MARGIN = 0.9, 0.05
+
+
+def parse() -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--scenario", default="cocktail_party")
+    p.add_argument("--objects", type=int, default=5)
+    p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
+    p.add_argument("--timesteps", type=int, default=200_000, help="environment steps of deep-RL training")
+    p.add_argument("--demos", type=int, default=200, help="expert demonstration episodes for CNIRL")
+    p.add_argument("--iterations", type=int, default=300, help="CNIRL iterations")
+    p.add_argument("--episodes", type=int, default=200, help="held-out episodes judged by ComplianceWrapper")
+    p.add_argument("--seed", type=int, default=0, help="demonstrations, CNIRL and the deep-RL run")
+    p.add_argument("--eval-seed", type=int, default=1, help="the held-out episodes' seed stream")
+    p.add_argument("--out", default="runs/deep_rl", help="folder for the CNIRL model and the deep-RL policy")
+    p.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "deep_rl.json"),
+                   help="the JSON row to write ('' for none)")
+    return p.parse_args()
+
+
+def learn_the_norm(world, out: Path, args) -> Path:
+    """CNIRL's model folder (trained here unless it already holds a model of these settings)."""
+    from normsim.evaluation.rollout import rollout
+    from normsim.training import TrainConfig, train
+
+    model = out / "cnirl"
+    demos = rollout(world, episodes=args.demos, seed=args.seed, record=True, progress=True).demos
+    train(world, demos, model, TrainConfig(iterations=args.iterations, seed=args.seed), if_exists="overwrite")
+    return model
+
+
+def make_training_env(world, model: Path):
+    """The robot env on the learned reward, observations rescaled to [-1, 1] (the cell is 0..14)."""
+    from gymnasium.wrappers import RescaleObservation
+
+    from normsim.gym import LearnedReward, RobotEnv
+
+    env = RescaleObservation(LearnedReward(RobotEnv(world), model), -1.0, 1.0)
+    env.model_folder = model
+    return env
+
+
+def train_agent(env, args):
+    from stable_baselines3 import DQN, PPO
+
+    gamma = env.unwrapped.world.scenario.gamma  # the discount the norm was learned under
+    if args.algo == "ppo":
+        from stable_baselines3.common.env_util import make_vec_env
+
+        envs = make_vec_env(lambda: make_training_env(env.unwrapped.world, env.model_folder), n_envs=8, seed=args.seed)
+        agent = PPO("MlpPolicy", envs, gamma=gamma, n_steps=256, batch_size=256, ent_coef=0.01, seed=args.seed,
+                    device="cpu", verbose=0)
+    else:
+        agent = DQN("MlpPolicy", env, gamma=gamma, learning_starts=5_000, buffer_size=100_000, exploration_fraction=0.3,
+                    target_update_interval=2_000, seed=args.seed, device="cpu", verbose=0)
+    started = time.perf_counter()
+    agent.learn(total_timesteps=args.timesteps, progress_bar=False)
+    return agent, time.perf_counter() - started
+
+
+class _Robot:
+    """A robot policy for ComplianceWrapper's loop: reset per episode, then act on the robot's observation."""
+
+    def __init__(self, act):
+        self.act_on = act
+
+    def reset(self, env, agent, rng):
+        self.env, self.rng = env, rng
+
+    def act(self, observation):
+        return int(self.act_on(self, observation))
+
+
+def judge(world, robot, episodes: int, seed: int) -> dict[str, float]:
+    """The scenario's rates of ``robot`` over ``episodes`` held-out episodes, read from ComplianceWrapper's verdicts."""
+    from normsim.evaluation.compliance import ComplianceWrapper
+    from normsim.evaluation.metrics import score
+    from normsim.evaluation.rollout import episode_seed
+    from normsim.worlds import ROBOT, make_env, scripted_policy
+
+    env = ComplianceWrapper(make_env(world))
+    inner = env.unwrapped
+    humans = {agent: scripted_policy(inner, agent) for agent in inner.possible_agents[1:]}
+    counts = []
+    for episode in range(episodes):
+        s = episode_seed(seed, episode)
+        observations, _ = env.reset(seed=s)
+        robot.reset(inner, ROBOT, np.random.default_rng([s, 0]))
+        for i, (agent, policy) in enumerate(humans.items(), start=1):
+            policy.reset(inner, agent, np.random.default_rng([s, i]))
+        while env.agents:
+            actions = {agent: humans[agent].act(observations[agent]) for agent in env.agents[1:]}
+            actions[ROBOT] = robot.act(observations[ROBOT])
+            observations, *_ = env.step(actions)
+        counts.append(env.monitor.episode_counts())  # this episode's verdicts, per norm instance
+    return score(world, {key: np.stack([c[key] for c in counts]) for key in counts[0]})
+
+
+def main() -> int:
+    args = parse()
+    os.environ.setdefault("NORMSIM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(int(os.environ["NORMSIM_THREADS"]))
+    from normsim.expert import NormExpert
+    from normsim.worlds import make_world
+
+    out = Path(args.out)
+    world = make_world(args.scenario, objects=args.objects)
+    print(f"1/3 CNIRL on {args.demos} expert demonstrations of {args.scenario} ({args.objects} objects)")
+    model = learn_the_norm(world, out, args)
+    print(f"2/3 {args.algo.upper()} for {args.timesteps} steps on the learned reward of {model}")
+    env = make_training_env(world, model)
+    agent, seconds = train_agent(env, args)
+    agent.save(out / args.algo)
+    print(f"    trained in {seconds:.1f} s")
+    print(f"3/3 ComplianceWrapper on {args.episodes} held-out episodes (seed {args.eval_seed})")
+    scale = env.observation  # RescaleObservation's map, the one the agent was trained on
+    deep = judge(world, _Robot(lambda _, obs: agent.predict(scale(obs["observation"]), deterministic=True)[0]),
+                 args.episodes, args.eval_seed)
+    expert = NormExpert(world)
+    expert_rates = judge(world, expert, args.episodes, args.eval_seed)
+    passed = {"help": deep["help_rate"] >= HELP_RATIO * expert_rates["help_rate"],
+              "avoid_failure": deep["avoid_failure_rate"] <= expert_rates["avoid_failure_rate"] + AVOID_MARGIN}
+    for label, rates in ((args.algo, deep), ("expert", expert_rates)):
+        print(f"{label:>10}: help {rates['help_rate']:.3f}  avoid-failure {rates['avoid_failure_rate']:.3f}")
+    print(f"bar: help >= {HELP_RATIO} x expert ({'met' if passed['help'] else 'NOT met'}), "
+          f"avoid failure <= expert + {AVOID_MARGIN} ({'met' if passed['avoid_failure'] else 'NOT met'})")
+    row = {"command": "python examples/deep_rl.py " + " ".join(sys.argv[1:]), "scenario": args.scenario,
+           "objects": args.objects, "algo": args.algo, "timesteps": args.timesteps, "seed": args.seed,
+           "demos": args.demos, "cnirl_iterations": args.iterations, "episodes": args.episodes,
+           "eval_seed": args.eval_seed, "deep_rl": deep, "expert": expert_rates, "passed": passed,
+           "train_seconds": round(seconds, 1), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+           "date": time.strftime("%Y-%m-%d")}
+    if args.results:
+        Path(args.results).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.results).write_text(json.dumps(row, indent=2) + "\n")
+        print(f"row written to {args.results}")
+    return 0 if all(passed.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
