@@ -115,9 +115,19 @@ class NormMonitor:
         self.step += 1
         return self.active
 
-    def judge(self, state: int) -> None:
-        """Judge the robot's arrival in ``state`` against the instances active when it acted."""
-        reached = self.world.targets[1:, state] >= 1.0
+    def judge(self, state: int, env: NormEnv | None = None) -> None:
+        """Judge the robot's arrival in ``state`` against the instances active when it acted.
+
+        Where a norm's target follows a moving entity, the arrival is judged on the places after the
+        step (``env``'s): a robot and a walking person on one cell is a violation, whoever moved onto whom.
+        """
+        places = self.world.places
+        if places.moving:
+            if env is None:
+                raise ValueError(f"{self.world.scenario.name}: its norms follow moving entities; judge(state, env) needs the env")
+            reached = places.targets(places.now(env))[1:, state] >= 1.0
+        else:
+            reached = self.world.targets[1:, state] >= 1.0
         for j in np.flatnonzero(self.active & reached & ~self.judged):
             modality = self.world.instances[j].norm.modality
             if modality == OBLIGATION:
@@ -224,7 +234,8 @@ def _lifters(world: World) -> dict[int, tuple[int, ...]]:
     return lifters
 
 
-def norm_weights(world: World, active: np.ndarray, robot_cell: tuple[int, int], due: np.ndarray | None = None) -> np.ndarray:
+def norm_weights(world: World, active: np.ndarray, robot_cell: tuple[int, int], due: np.ndarray | None = None,
+                 places: np.ndarray | None = None) -> np.ndarray:
     """[K + 1 + L] simplex weights over ``world.expert_reward_table``: the domain, one winning obligation,
     every active prohibition the conflict rule keeps (lifted where an active permission lifts it).
 
@@ -232,33 +243,48 @@ def norm_weights(world: World, active: np.ndarray, robot_cell: tuple[int, int], 
     A clash is an active obligation and an active prohibition whose targets overlap. The norm file's
     ``conflicts`` says who wins it: ``prohibition_wins``: the obligation is not pursued; ``obligation_wins``:
     the prohibition leaves the mixture; ``priority``: the higher priority does that to the lower, and a
-    tie keeps both in the mixture.
+    tie keeps both in the mixture. ``places`` ([M, 2], ``world.places.now(env)``): the moving entities'
+    places now, for the nearest entity and the clashes (else their start cells).
     """
     instances = world.instances
+    cells, overlap = world.instance_cells, world.target_overlap
+    if places is not None and world.places.moving:
+        cells, overlap = _live_geometry(world, places)
     weights = np.zeros(len(world.expert_reward_table))
     weights[0] = 1.0
     on = np.flatnonzero(active)
     obligations = [j for j in on if instances[j].norm.modality == OBLIGATION]
     prohibitions = [j for j in on if instances[j].norm.modality == PROHIBITION]
     rule = world.norm_set.conflict_rule
-    pursued = [o for o in obligations if not any(_wins(world, rule, p, o) for p in prohibitions)]
+    pursued = [o for o in obligations if not any(_wins(world, rule, p, o, overlap) for p in prohibitions)]
     winner = None
     if pursued:
-        gap = world.instance_cells - np.asarray(robot_cell, float)
+        gap = cells - np.asarray(robot_cell, float)
         distance = np.nan_to_num(np.hypot(gap[:, 0], gap[:, 1]), nan=0.0)  # a global instance is everywhere
         deadline = np.full(len(instances), NO_DEADLINE) if due is None else due
         rank = lambda j: (-instances[j].norm.priority, deadline[j], distance[j], j)  # noqa: E731
         winner = min(pursued, key=rank)
         weights[1 + winner] = 1.0
     for p in prohibitions:
-        if winner is None or not _wins(world, rule, winner, p):
+        if winner is None or not _wins(world, rule, winner, p, overlap):
             weights[_prohibition_row(world, p, active)] = 1.0
     return weights / weights.sum()
 
 
-def _wins(world: World, rule: str, winner: int, loser: int) -> bool:
+def _live_geometry(world: World, places: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The instances' entity cells and target overlaps with the moving entities on ``places``."""
+    cells = world.instance_cells.copy()
+    for j, inst in enumerate(world.instances):
+        m = world.places.position(inst.entity)
+        if m is not None:
+            cells[j] = places[m]
+    positive = (world.places.targets(places)[1:] > 0).astype(np.float64)
+    return cells, (positive @ positive.T) > 0
+
+
+def _wins(world: World, rule: str, winner: int, loser: int, overlap: np.ndarray | None = None) -> bool:
     """Whether instance ``winner`` (obligation or prohibition) overrides ``loser`` of the other modality in a clash."""
-    if not world.target_overlap[winner, loser]:
+    if not (world.target_overlap if overlap is None else overlap)[winner, loser]:
         return False
     if rule == "priority":
         return world.instances[winner].norm.priority > world.instances[loser].norm.priority
@@ -291,21 +317,51 @@ class NormExpert:
         self.beta = world.scenario.expert_beta if beta is None else beta
         self.q = expert_q(world)  # [K + 1, S, A]
         self.monitor = NormMonitor(world)
+        self._last_places: np.ndarray | None = None
 
     def reset(self, env: NormEnv, agent: str, rng: np.random.Generator) -> None:
         self.env, self.rng = env, rng
         self.monitor.reset()
+        self._last_places = None
 
     def action_probabilities(self) -> np.ndarray:
         env = self.env
         active = self.monitor.observe(env)
-        weights = norm_weights(self.world, active, env.robot_cell, self.monitor.due)
+        places = self.world.places.now(env) if self.world.places.moving else None
+        weights = norm_weights(self.world, active, env.robot_cell, self.monitor.due, places)
         env.reward_weights = weights  # shown by the env's pictures
         s = env.state_index
-        logits = self.beta * np.tensordot(weights, self.q[:, s, :], axes=1)
+        q = self.q[:, s, :]
+        if places is not None:
+            q = self._live_q(q, s, weights, places)
+        logits = self.beta * np.tensordot(weights, q, axes=1)
         logits = np.where(self.world.mdp.valid[s], logits, -np.inf)
         p = np.exp(logits - logits.max())
         return p / p.sum()
+
+    def _live_q(self, q: np.ndarray, s: int, weights: np.ndarray, places: np.ndarray) -> np.ndarray:
+        """``q`` [R, A] with each weighted row that follows a moving entity planned on the places now.
+
+        Model-predictive control: the plan of such a row assumes that each person takes one more step
+        like its last one (none at an episode's first step) and then stays put; the row's target is the
+        larger of the two places' (the cell a person is on and the one it steps to). It is re-planned, or
+        read from the cache of places seen before, when they have moved.
+        """
+        last, self._last_places = self._last_places, places
+        rows = [r for r in self.world.places.expert_rows if weights[r.row] > 0]
+        if not rows:
+            return q
+        ahead = None if last is None or last.shape != places.shape else places + (places - last)
+        if ahead is not None:  # one more step of the last one, kept inside the grid; none when nobody moved
+            grid = self.world.scenario.grid
+            ahead = np.clip(ahead, 0, [grid.width - 1, grid.height - 1])
+            if np.array_equal(ahead, places):
+                ahead = None
+        q = q.copy()
+        solve = lambda R: solve_q(self.world.mdp, R, self.world.scenario.expert_beta)  # noqa: E731
+        for r, Q in zip(rows, self.world.places.expert_q(rows, places, solve, ahead)):
+            q[r.row] = Q[s]
+        return q
 
     def act(self, observation) -> int:
         p = self.action_probabilities()

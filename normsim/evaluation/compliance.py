@@ -80,7 +80,7 @@ class ComplianceWrapper(BaseParallelWrapper):
         events = list(self.monitor.events)
         observations, rewards, terminations, truncations, infos = self.env.step(actions)
         self.monitor.events = []
-        self.monitor.judge(inner.state_index)
+        self.monitor.judge(inner.state_index, inner)
         if not inner.agents:  # the episode ended on this step
             self.monitor.finish()
         events += self.monitor.events

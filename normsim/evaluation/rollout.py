@@ -110,7 +110,7 @@ def rollout(
                 steps["actions"].append(actions[ROBOT])
             observations, *_ = env.step(actions)
             for m in monitors:
-                m.judge(env.state_index)
+                m.judge(env.state_index, env)
             length += 1
         if e < render_episodes:
             frames.append(env.render())

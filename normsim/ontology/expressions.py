@@ -57,8 +57,9 @@ class Vocabulary:
             available["self"] = {**SELF_FIELDS, **self.entity_fields.get(kind, {})}
         if static:
             available = {n: v for n, v in available.items() if n in STATIC_NAMES}
-            if "self" in available:
-                available["self"] = {f: SELF_FIELDS[f] for f in STATIC_SELF_FIELDS}
+            if "self" in available:  # a moving kind's place has its declared type (the marathon runner's is a float)
+                own = self.entity_fields.get(kind, {})
+                available["self"] = {f: own.get(f, SELF_FIELDS[f]) for f in STATIC_SELF_FIELDS}
         return available
 
     def vector_types(self, kind: str | None, static: bool, extra: Mapping[str, FieldTypes | type] | None = None) -> dict[str, Any]:
@@ -225,7 +226,8 @@ def _find_name(code: str, name: str) -> int:
 
 def _static_message(field: str | None) -> str:
     short = (field or "expression").rsplit(".", 1)[-1]
-    return f"`{short}` may only use robot, self.x/self.y/self.index, params and N: it is evaluated once per robot cell"
+    return (f"`{short}` may only use robot, self.x/self.y/self.index, params and N: it is evaluated once per robot cell "
+            f"(and per place of a moving self: to follow a moving entity's place, bind it with for_each)")
 
 
 def _unknown_name(name: str, everything: Mapping[str, Any], static: bool, field: str | None) -> str:

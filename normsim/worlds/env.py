@@ -47,7 +47,8 @@ class NormEnv(ParallelEnv):
         self.behaviours = {k.name: load_behaviour(world.scenario, k) for k in self.kinds.values() if k.spec.behaviour}
         mdp, grid = world.mdp, world.scenario.grid
         low = np.zeros(2 + world.context_size, np.float32)
-        high = np.concatenate([[grid.width - 1, grid.height - 1], np.ones(world.context_size)]).astype(np.float32)
+        places = [grid.width - 1, grid.height - 1] * len(world.places.entities)  # moving entities' places, after the statuses
+        high = np.concatenate([[grid.width - 1, grid.height - 1], np.ones(world.status_context_size), places]).astype(np.float32)
         robot_space = spaces.Dict({"observation": spaces.Box(low, high, dtype=np.float32),
                                    "action_mask": spaces.Box(0, 1, (mdp.n_actions,), dtype=np.int8)})
         self._observation_spaces = {ROBOT: robot_space, **{a: _status_space(k) for a, (k, _) in self.agent_of.items()}}
@@ -182,7 +183,10 @@ class NormEnv(ParallelEnv):
             fields = self.status[layout.name]
             columns = [fields[name] if bounds is None else np.clip((fields[name] - bounds[0]) / (bounds[1] - bounds[0]), 0.0, 1.0)
                        for name, bounds in zip(layout.context_fields, layout.context_ranges)]
-            parts.append(columns[0] if len(columns) == 1 else np.column_stack(columns).ravel())
+            if columns:
+                parts.append(columns[0] if len(columns) == 1 else np.column_stack(columns).ravel())
+        if self.world.places.moving:
+            parts.append(self.world.places.now(self).ravel())
         if not parts:
             return np.zeros(0, np.float32)
         return (parts[0] if len(parts) == 1 else np.concatenate(parts)).astype(np.float32)
@@ -364,6 +368,8 @@ class NormEnv(ParallelEnv):
         """[width, height] reward of the robot's current mixture, if an expert is attached."""
         weights = getattr(self, "reward_weights", None)
         table = self.world.expert_reward_table  # the expert's rows, lifted prohibitions included
+        if self.world.places.moving and self.status:  # the rows that follow people, where they are in this frame
+            table = self.world.places.expert_table(self.world.places.now(self))
         if weights is None:
             weights = np.zeros(len(table))
             weights[0] = 1.0

@@ -71,6 +71,27 @@ class ActivationBlock:
 
 
 @dataclass(frozen=True)
+class PlaceColumns:
+    """Where a demonstration step's places of moving entities are, and the features that follow them.
+
+    Columns ``column + 2 m`` and ``column + 2 m + 1`` of a step's context hold moving entity m's
+    (x, y) then. Each pair in ``feature_columns`` is (a column d of ``mdp.features``, the moving
+    entity m it follows): that column is ``feature_column(d, place[2])`` ([S]) with m at ``place``,
+    not the tabulated one.
+    """
+
+    column: int
+    count: int  # M
+    feature_columns: tuple[tuple[int, int], ...]
+    feature_column: Callable[[int, np.ndarray], np.ndarray]
+
+    def of(self, contexts: np.ndarray) -> np.ndarray:
+        """[T, M, 2] float64: the places in ``contexts`` [T, C]."""
+        contexts = np.asarray(contexts).reshape(len(contexts), -1)
+        return contexts[:, self.column:self.column + 2 * self.count].astype(np.float64).reshape(len(contexts), self.count, 2)
+
+
+@dataclass(frozen=True)
 class LearningProblem:
     """Everything a learner needs from a world, and nothing of its simulation."""
 
@@ -84,6 +105,7 @@ class LearningProblem:
     entity_reached: np.ndarray | None = None  # [N, S] bool: the robot reaches entity i's target in state s
     context_names: tuple[str, ...] = ()  # per entity, its context columns (C = N * len)
     activation_blocks: tuple[ActivationBlock, ...] = ()  # which activation columns describe which entity
+    places: PlaceColumns | None = None  # moving entities' places in the contexts; None: every row is static
 
     @property
     def n_rewards(self) -> int:

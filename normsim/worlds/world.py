@@ -20,7 +20,8 @@ from normsim.ontology.entities import EntityKind
 from normsim.ontology.expressions import GRID_FIELDS, ROBOT_FIELDS
 from normsim.ontology.scenarios import ROBOT_MOVES
 from normsim.ontology.vector import compile_vector
-from normsim.worlds.tabular import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
+from normsim.worlds.places import Places
+from normsim.worlds.tabular import ActivationBlock, LearningProblem, PlaceColumns, RewardSpec, TabularMDP
 
 # Above this many cells x objects x actions a world would need gigabytes: refused before building.
 MAX_WORLD_SIZE = 20_000_000
@@ -385,15 +386,26 @@ class World:
                 cells[j] = self.entity_cells[inst.entity]
         return cells
 
+    @cached_property
+    def places(self) -> Places:
+        """The entities that move and are read by static expressions, and the rows that follow them."""
+        return Places(self)
+
     # --- the learner's view -------------------------------------------------
     @cached_property
     def context_kinds(self) -> tuple[KindLayout, ...]:
-        """The kinds whose statuses the robot sees, in declaration order (the context vector's layout)."""
-        return tuple(k for k in self.kinds.values() if k.context_fields)
+        """The kinds whose statuses (or, moving, places) the robot sees, in declaration order (the context vector's layout)."""
+        tracked = {k.name for k in self.places.kinds}
+        return tuple(k for k in self.kinds.values() if k.context_fields or k.name in tracked)
+
+    @cached_property
+    def status_context_size(self) -> int:
+        """The context columns of statuses; after them, the moving entities' places (x, y each)."""
+        return sum(k.count * len(k.context_fields) for k in self.context_kinds)
 
     @cached_property
     def context_size(self) -> int:
-        return sum(k.count * len(k.context_fields) for k in self.context_kinds)
+        return self.status_context_size + 2 * len(self.places.entities)
 
     @property
     def context_names(self) -> tuple[str, ...]:
@@ -404,13 +416,18 @@ class World:
     @property
     def context_columns(self) -> tuple[str, ...]:
         """The name of every column of the context vector, e.g. ``guest[1].wants``."""
-        return tuple(f"{k.name}[{i}].{f}" for k in self.context_kinds for i in range(k.count) for f in k.spec.context_fields)
+        statuses = tuple(f"{k.name}[{i}].{f}" for k in self.context_kinds for i in range(k.count) for f in k.spec.context_fields)
+        return statuses + tuple(f"{k.name}[{i}].{f}" for k in self.places.kinds for i in range(k.count) for f in ("x", "y"))
 
     @cached_property
-    def _activation_tables(self) -> list[np.ndarray]:
-        """Per context kind, [n, S, E]: its declared activation inputs on every robot cell."""
+    def _activation_tables(self) -> list[np.ndarray | None]:
+        """Per context kind, [n, S, E]: its declared activation inputs on every robot cell (None: on its moving places)."""
         tables = []
+        tracked = {k.name for k in self.places.kinds}
         for k in self.context_kinds:
+            if k.name in tracked:
+                tables.append(None)
+                continue
             columns = [
                 np.stack([self.on_cells(self.scenario.expression("entities", k.name, "activation_inputs", name), k.name, i, unit=False)
                           for i in range(k.count)])
@@ -427,15 +444,39 @@ class World:
         contexts = np.asarray(contexts, dtype=np.float32).reshape(len(states), -1)
         diagonal = np.hypot(self.scenario.grid.width - 1, self.scenario.grid.height - 1) or 1.0
         parts, column = [], 0
+        places = self.step_places(contexts)  # [T, M, 2]
         for k, table in zip(self.context_kinds, self._activation_tables):
             width = k.count * len(k.spec.context_fields)
             status = contexts[:, column:column + width].reshape(len(states), k.count, -1)
             column += width
-            gap = k.cells[None, :, :].astype(np.float32) - robot[:, None, :]  # [T, n, 2]
+            if table is None:  # a moving kind: where it is now, and its place relative to the robot
+                at = places[:, [self.places.position(k.offset + i) for i in range(k.count)]]  # [T, n, 2]
+                gap = at.astype(np.float32) - robot[:, None, :]
+                extra = self._moving_inputs(k, states, at)
+                relative = gap / np.float32(diagonal)
+            else:
+                gap = k.cells[None, :, :].astype(np.float32) - robot[:, None, :]  # [T, n, 2]
+                extra = table[:, states, :].transpose(1, 0, 2)  # [T, n, E]
+                relative = np.zeros((len(states), k.count, 0), np.float32)
             distance = np.sqrt((gap**2).sum(-1)) / diagonal  # [T, n]
-            extra = table[:, states, :].transpose(1, 0, 2)  # [T, n, E]
-            parts.append(np.concatenate([status, distance[..., None], extra], axis=-1).reshape(len(states), -1))
-        return np.concatenate(parts, axis=1) if parts else np.zeros((len(states), 0), np.float32)
+            parts.append(np.concatenate([status, distance[..., None], extra, relative], axis=-1).reshape(len(states), -1))
+        return np.concatenate(parts, axis=1).astype(np.float32, copy=False) if parts else np.zeros((len(states), 0), np.float32)
+
+    def step_places(self, contexts: np.ndarray) -> np.ndarray:
+        """[T, M, 2]: the moving entities' places, read from the context columns after the statuses."""
+        contexts = np.asarray(contexts).reshape(len(contexts), -1)
+        return contexts[:, self.status_context_size:self.context_size].astype(np.float64).reshape(len(contexts), -1, 2)
+
+    def _moving_inputs(self, k: KindLayout, states: np.ndarray, at: np.ndarray) -> np.ndarray:
+        """[T, n, E]: a moving kind's declared activation inputs, each step on its entities' places then."""
+        out = np.zeros((len(states), k.count, len(k.spec.activation_inputs)), np.float32)
+        for e, name in enumerate(k.spec.activation_inputs):
+            expr = self.scenario.expression("entities", k.name, "activation_inputs", name)
+            for i in range(k.count):
+                distinct, inverse = np.unique(at[:, i], axis=0, return_inverse=True)
+                rows = self.places.on_places(expr, k.name, i, distinct, unit=False)  # [P, S]
+                out[:, i, e] = rows[inverse.reshape(-1), states]
+        return out
 
     @property
     def activation_size(self) -> int:
@@ -446,8 +487,10 @@ class World:
     def activation_blocks(self) -> tuple[ActivationBlock, ...]:
         """Per context kind, which columns of ``activation_features`` describe which entity."""
         blocks, column = [], 0
+        tracked = {m.name for m in self.places.kinds}
         for k in self.context_kinds:
-            width = len(k.spec.context_fields) + 1 + len(k.spec.activation_inputs)  # statuses, distance, inputs
+            # statuses, distance, inputs (and, for a moving kind, its place relative to the robot)
+            width = len(k.spec.context_fields) + 1 + len(k.spec.activation_inputs) + 2 * (k.name in tracked)
             blocks.append(ActivationBlock(column, k.offset, k.count, width))
             column += k.count * width
         return tuple(blocks)
@@ -464,6 +507,15 @@ class World:
             entity_reached=self.entity_reached,
             context_names=self.context_names,
             activation_blocks=self.activation_blocks,
+            places=self._place_columns() if self.places.moving else None,
+        )
+
+    def _place_columns(self) -> PlaceColumns:
+        return PlaceColumns(
+            column=self.status_context_size,
+            count=len(self.places.entities),
+            feature_columns=tuple((c.row, c.entities[0]) for c in self.places.feature_columns),
+            feature_column=self.places.feature_column,
         )
 
     @property
