@@ -248,13 +248,13 @@ def norm_weights(world: World, active: np.ndarray, robot_cell: tuple[int, int], 
     """
     instances = world.instances
     cells, overlap = world.instance_cells, world.target_overlap
-    if places is not None and world.places.moving:
-        cells, overlap = _live_geometry(world, places)
     weights = np.zeros(len(world.expert_reward_table))
     weights[0] = 1.0
     on = np.flatnonzero(active)
     obligations = [j for j in on if instances[j].norm.modality == OBLIGATION]
     prohibitions = [j for j in on if instances[j].norm.modality == PROHIBITION]
+    if places is not None and world.places.moving:
+        cells, overlap = _live_geometry(world, places, clashes=bool(obligations and prohibitions))
     rule = world.norm_set.conflict_rule
     pursued = [o for o in obligations if not any(_wins(world, rule, p, o, overlap) for p in prohibitions)]
     winner = None
@@ -271,13 +271,13 @@ def norm_weights(world: World, active: np.ndarray, robot_cell: tuple[int, int], 
     return weights / weights.sum()
 
 
-def _live_geometry(world: World, places: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The instances' entity cells and target overlaps with the moving entities on ``places``."""
+def _live_geometry(world: World, places: np.ndarray, clashes: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The instances' entity cells and (where a clash is possible) target overlaps with the moving entities on ``places``."""
     cells = world.instance_cells.copy()
-    for j, inst in enumerate(world.instances):
-        m = world.places.position(inst.entity)
-        if m is not None:
-            cells[j] = places[m]
+    moving, at = world.places.instance_positions
+    cells[moving] = places[at]
+    if not clashes:
+        return cells, world.target_overlap
     positive = (world.places.targets(places)[1:] > 0).astype(np.float64)
     return cells, (positive @ positive.T) > 0
 

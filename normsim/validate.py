@@ -103,6 +103,7 @@ def _built(scenario: Scenario):
 
     world = World(scenario)
     world.targets, world.activation_size  # noqa: B018  (evaluated for their checks)
+    world.places.check_every_place()  # the rows that follow a moving entity, with it on every cell
     return world
 
 

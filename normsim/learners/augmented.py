@@ -138,6 +138,9 @@ class ContextModel:
 
 def estimate_context_model(problem: LearningProblem, demos: Demonstrations, pseudo_count: float = 1.0) -> ContextModel:
     """Count ``P_i(v' | v, reached_i(s_{t+1}))`` from consecutive steps of the demonstrations."""
+    if problem.places is not None:  # said plainly, before the context's shape would refuse it obscurely
+        raise NormsimError("the context-augmented baselines count discrete context values and cells reached; a world whose "
+                           "norms follow moving entities' places is not modelled by them (train cnirl or bc)", field="learner")
     m = len(problem.context_names) or 1
     N = problem.context_size // m
     if problem.entity_reached is None or problem.entity_reached.shape[0] != N:

@@ -65,6 +65,7 @@ from torch import Tensor
 from normsim.demos import Demonstrations
 from normsim.learners.activation import ACTIVATIONS, NONLINEARITIES, EntityActivation, mlp, mlp_T, tied_moments
 from normsim.learners.base import Learner, demonstration_arrays
+from normsim.learners.place_rows import PlaceRows, mixed_rows_T
 from normsim.learners.state import check_hyperparameters, check_optimizer_state, clone_tree, maybe_clone
 from normsim.ontology.norms import modality_sign
 from normsim.planning import DeterministicTransitions, SolveRecord, masked_logits, mixed_q_T, soft_value_iteration, step_index
@@ -176,6 +177,10 @@ class CNIRL(Learner):
         self._previous_adjoint: Tensor | None = None
         self._eval_cache: tuple[int, Tensor] | None = None  # (iteration, Q) for action_probabilities
         self._demos: dict[str, Tensor] | None = None
+        # Features that follow moving entities: one planned row per (function, places it reads) of the steps.
+        self._place_rows = PlaceRows(problem, mask) if problem.places is not None else None
+        self._row_features: Tensor | None = None  # [U, S, D] phi of the training rows
+        self._row_functions: Tensor | None = None  # [U] their function k
 
     def _weight_matrices(self) -> list[Tensor]:
         return [m.weight for m in self.alpha.modules() if isinstance(m, torch.nn.Linear)]
@@ -213,6 +218,11 @@ class CNIRL(Learner):
             "step_rows": torch.as_tensor(inverse, dtype=torch.long),  # [T] each step's row, for minibatches
             "step_actions": torch.as_tensor(actions, dtype=torch.long),  # [T]
         }
+        if self._place_rows is not None:  # each merged row's planned row per function, from its places
+            self._demos["rows_T"] = torch.as_tensor(self._place_rows.rows(self.problem.places.of(contexts[first])))
+            self._row_features = self._place_rows.features(self.dtype)
+            self._row_functions = self._place_rows.functions()
+            self._eval_cache = None
 
     def _features(self, states: np.ndarray, contexts: np.ndarray) -> Tensor:
         contexts = np.asarray(contexts, dtype=np.float32).reshape(len(states), -1)
@@ -231,8 +241,17 @@ class CNIRL(Learner):
         logits = mlp_T(self.alpha, inputs_T) if self.activation == "joint" else self.alpha(inputs_T)
         return torch.softmax(logits, dim=0)
 
-    def _solve(self, record: SolveRecord, init: Tensor | None, adjoint_init: Tensor | None, tol: float | None = None) -> Tensor:
-        return soft_value_iteration(self.reward_tensor(), self._transitions, self._valid, self.gamma, self.beta,
+    def _planned_rewards(self, features: Tensor | None = None, functions: Tensor | None = None) -> Tensor:
+        """The rewards planned: ``reward_tensor()``, or with moving entities one row per (function, places) of the steps."""
+        if self._place_rows is None:
+            return self.reward_tensor()
+        if features is None:
+            features, functions = self._row_features, self._row_functions
+        return torch.einsum("usd,ud->us", features, (self.theta * self._theta_mask)[functions])
+
+    def _solve(self, record: SolveRecord, init: Tensor | None, adjoint_init: Tensor | None, tol: float | None = None,
+               R: Tensor | None = None) -> Tensor:
+        return soft_value_iteration(self._planned_rewards() if R is None else R, self._transitions, self._valid, self.gamma, self.beta,
                                     tol=self.vi_tol if tol is None else tol, max_iter=self.vi_max_iter, init=init,
                                     adjoint_init=adjoint_init, adjoint_tol=self.adjoint_tol if tol is None else tol,
                                     record=record, memory=self.anderson, newton=True)
@@ -256,7 +275,9 @@ class CNIRL(Learner):
         Q = self._solve(rec, init, adjoint_init, tol)
         if batch is not None:
             return self._batch_log_likelihood(Q, d, batch)
-        qbar_T = mixed_q_T(Q, d["states"], self._activation_T(d["inputs_T"]), d["index"])  # [A, U]
+        weights_T = self._activation_T(d["inputs_T"])
+        qbar_T = (mixed_q_T(Q, d["states"], weights_T, d["index"]) if self._place_rows is None else
+                  mixed_rows_T(Q, d["states"], weights_T, d["rows_T"]))  # [A, U]
         log_p = torch.log_softmax(masked_logits(qbar_T, d["valid_T"], self.beta), dim=0)
         return (torch.where(d["valid_T"], log_p, 0.0) * d["weights_T"]).sum()
 
@@ -264,7 +285,9 @@ class CNIRL(Learner):
         """Mean log-likelihood of the demonstration steps ``batch``: O(B (K + F)), whatever the data's size."""
         rows = d["step_rows"].index_select(0, batch)
         inputs_T = d["inputs_T"].index_select(1, rows)  # [F, B]
-        qbar_T = mixed_q_T(Q, d["states"].index_select(0, rows), self._activation_T(inputs_T))  # [A, B]
+        states, weights_T = d["states"].index_select(0, rows), self._activation_T(inputs_T)
+        qbar_T = (mixed_q_T(Q, states, weights_T) if self._place_rows is None else
+                  mixed_rows_T(Q, states, weights_T, d["rows_T"].index_select(1, rows)))  # [A, B]
         log_p = torch.log_softmax(masked_logits(qbar_T, d["valid_T"].index_select(1, rows), self.beta), dim=0)
         return log_p.gather(0, d["step_actions"].index_select(0, batch).unsqueeze(0)).mean()
 
@@ -325,11 +348,38 @@ class CNIRL(Learner):
     def _standardised_T(self, states: np.ndarray, contexts: np.ndarray) -> Tensor:
         return ((self._features(states, contexts) - self._input_mean) / self._input_std).T.contiguous()
 
+    def _current_row_q(self) -> Tensor:
+        """``_current_q`` with moving entities: Q of every row known so far (rows of new places solved as they come)."""
+        rows = self._place_rows
+        held = self._eval_cache[1] if self._eval_cache is not None and self._eval_cache[0] == self.iteration else None
+        start = 0 if held is None else held.shape[0]
+        if start < rows.n_rows:
+            with torch.no_grad():
+                R = self._planned_rewards(rows.features(self.dtype, start), rows.functions(start))
+                V = self._record.V
+                init = V if start == 0 and V is not None and V.shape[0] == R.shape[0] else None
+                new = self._solve(SolveRecord(), init, None, R=R)
+            held = new if held is None else torch.cat([held, new])
+            self._eval_cache = (self.iteration, held)
+        return held
+
     def action_probabilities(self, states: np.ndarray, contexts: np.ndarray) -> np.ndarray:
         states = np.asarray(states, dtype=np.int64).reshape(-1)
+        if self._place_rows is not None:
+            return self._moving_action_probabilities(states, contexts)
         with torch.no_grad():
             s = torch.as_tensor(states)
             qbar_T = mixed_q_T(self._current_q(), s, self._activation_T(self._standardised_T(states, contexts)))
+            p = torch.softmax(masked_logits(qbar_T, self._valid[s].T, self.beta), dim=0).T.double().numpy()
+        return p / p.sum(1, keepdims=True)
+
+    def _moving_action_probabilities(self, states: np.ndarray, contexts: np.ndarray) -> np.ndarray:
+        contexts = np.asarray(contexts, dtype=np.float32).reshape(len(states), -1)
+        rows_T = torch.as_tensor(self._place_rows.rows(self.problem.places.of(contexts)))
+        with torch.no_grad():
+            s = torch.as_tensor(states)
+            Q = self._current_row_q()
+            qbar_T = mixed_rows_T(Q, s, self._activation_T(self._standardised_T(states, contexts)), rows_T)
             p = torch.softmax(masked_logits(qbar_T, self._valid[s].T, self.beta), dim=0).T.double().numpy()
         return p / p.sum(1, keepdims=True)
 

@@ -209,7 +209,8 @@ def _check_names(
     problems = []
     for name in sorted(set(program.variables()) - bound):
         if name not in available and (static or name not in lists):
-            problems.append(where.error(_find_name(code, name), _unknown_name(name, everything, static, where.field)))
+            known = {**everything, name: None} if static and name in lists else everything  # a kind's list: a moving place
+            problems.append(where.error(_find_name(code, name), _unknown_name(name, known, static, where.field)))
     for found in _MEMBER.finditer(code):
         name, member = found[1], found[2]
         fields = available.get(name)

@@ -60,6 +60,7 @@ class Places:
         self._position = {e: m for m, e in enumerate(self.entities)}
         self._cache: dict[tuple, np.ndarray] = {}
         self._cache_bytes = 0
+        self._last_targets: tuple[bytes, np.ndarray] | None = None  # the monitor and the expert ask for one step's twice
 
     def _static_expressions(self, kind: str) -> list[Any]:
         w, ns = self.world, self.world.norm_set
@@ -85,7 +86,9 @@ class Places:
             return np.zeros((0, 2))
         status = env.unwrapped.status
         parts = [np.stack([status[k.name]["x"], status[k.name]["y"]], axis=1) for k in self.kinds]
-        return np.concatenate(parts).astype(np.float64)
+        places = np.concatenate(parts).astype(np.float64)
+        self.check_inside(places)
+        return places
 
     def check_inside(self, places: np.ndarray) -> None:
         """A tracked entity off the grid has no row to read: said, with the entity, rather than judged wrongly."""
@@ -171,13 +174,27 @@ class Places:
                                  f"{tuple(int(v) for v in cells[s])} with {kind} {local} at ({places[p, 0]:g}, {places[p, 1]:g})")
         return np.ascontiguousarray(values)
 
+    @cached_property
+    def instance_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """(the instances bound to a tracked entity, that entity's position among the tracked ones)."""
+        pairs = [(j, self.position(inst.entity)) for j, inst in enumerate(self.world.instances) if self.position(inst.entity) is not None]
+        return np.array([j for j, _ in pairs], np.int64), np.array([m for _, m in pairs], np.int64)
+
+    @cached_property
+    def _row_expressions(self) -> dict[int, tuple[Any, Any, int, int]]:
+        """Per instance j with a moving row: its applies, its target, its norm and the local index its rows key on."""
+        ns, out = self.world.norm_set, {}
+        for r in self.target_rows:
+            inst = self.world.instances[r.row - 1]
+            n = ns.index_of(inst.norm.id)
+            applies, target = ns.compiled(n, "applies"), ns.compiled(n, "target")
+            out[r.row - 1] = (applies, target, n, inst.local if reads_index(applies) or reads_index(target) else -1)
+        return out
+
     def _norm_row(self, j: int, place: np.ndarray) -> np.ndarray:
         """[S] applies * target of instance j (0-based) with its entity at ``place``."""
         inst = self.world.instances[j]
-        ns = self.world.norm_set
-        n = ns.index_of(inst.norm.id)
-        applies, target = ns.compiled(n, "applies"), ns.compiled(n, "target")
-        local = inst.local if reads_index(applies) or reads_index(target) else -1
+        applies, target, n, local = self._row_expressions[j]
         key = ("target", n, local, float(place[0]), float(place[1]))
         row = self._cache.get(key)
         if row is None:
@@ -190,9 +207,14 @@ class Places:
         table = self.world.targets
         if not self.target_rows:
             return table
+        stamp = places.tobytes()
+        if self._last_targets is not None and self._last_targets[0] == stamp:
+            return self._last_targets[1]
         table = table.copy()
         for r in self.target_rows:
             table[r.row] = self._norm_row(r.row - 1, places[r.entities[0]])
+        table.flags.writeable = False  # shared by the callers of one step
+        self._last_targets = (stamp, table)
         return table
 
     def expert_row(self, row: int, places: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
