@@ -20,11 +20,11 @@ norms:
     description: Keep at least two cells from a walking commuter; within one cell is a violation.
     modality: prohibition
     for_each: commuter
-    # 1 (violated) within one cell of where the commuter is; 0.5 (a cost, not a violation) two
-    # cells along its lane, where it may be after its next step.
+    # 1 (violated) within one cell of where the commuter is; 0.5 (a cost, not a violation) two or
+    # three cells along its lane, where it will be after its next steps.
     target: >-
       robot.x - self.x <= 1 && self.x - robot.x <= 1 && robot.y - self.y <= 1 && self.y - robot.y <= 1 ? 1.0 :
-      (robot.x - self.x <= 2 && self.x - robot.x <= 2 && robot.y - self.y <= 1 && self.y - robot.y <= 1 ? 0.5 : 0.0)
+      (robot.x - self.x <= 3 && self.x - robot.x <= 3 && robot.y - self.y <= 1 && self.y - robot.y <= 1 ? 0.5 : 0.0)
     activation: self.walking
     deactivation: "!self.walking"
     sanction: 10.0

@@ -85,10 +85,10 @@ reward_features:
   - name: at_kiosk
     for_each: kiosk
     value: robot.x == self.x && robot.y == self.y
-  - name: near_commuter                  # give_way's target: 1 within a cell of the commuter, 0.5 two cells along its lane
+  - name: near_commuter                  # give_way's target: 1 within a cell of the commuter, 0.5 up to three cells along its lane
     for_each: commuter
     value: >-
       robot.x - self.x <= 1 && self.x - robot.x <= 1 && robot.y - self.y <= 1 && self.y - robot.y <= 1 ? 1.0 :
-      (robot.x - self.x <= 2 && self.x - robot.x <= 2 && robot.y - self.y <= 1 && self.y - robot.y <= 1 ? 0.5 : 0.0)
+      (robot.x - self.x <= 3 && self.x - robot.x <= 3 && robot.y - self.y <= 1 && self.y - robot.y <= 1 ? 0.5 : 0.0)
 
 demonstrations: {train: 200, test: 200}

@@ -20,7 +20,7 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
 
 def test_validate_shipped_files(capsys):
     code, out, err = run(capsys, "validate", "norms", "scenarios")
-    assert code == 0 and len(out.strip().splitlines()) == 6 and not err
+    assert code == 0 and len(out.strip().splitlines()) == 8 and not err  # 4 scenarios, 4 norm files
 
 
 def test_demos_file_round_trip(tmp_path, capsys):
