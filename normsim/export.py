@@ -94,6 +94,9 @@ class ExportResult:
 def _bound_kind(world: World):
     """The one entity kind the norms bind to (export reads one reward function per entity of it)."""
     kinds = {norm.for_each for norm in world.norm_set.norms}
+    if world.places.moving:  # its reward maps would be read at the start places: said, not done
+        raise NormsimError(f"export-norms reads each reward on fixed entity cells; {world.scenario.name}'s norms follow "
+                           "moving entities' places", field="norms")
     if len(kinds) != 1 or None in kinds:
         raise NormsimError(f"export-norms reads norms bound to one entity kind; {world.scenario.name}'s bind to "
                            f"{', '.join(sorted(str(k) for k in kinds))}", field="norms")
