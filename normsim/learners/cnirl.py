@@ -25,6 +25,10 @@ Model
   and the reward maps carried each other's labels. Off by default (the paper's learner is not
   given the norm file; at 5 guests, over 3 seeds, avoid failure 0.031 with it and 0.006
   without, the expert's 0.002: benchmarks/results/cnirl_compliance.json).
+* Moving entities (``problem.places``): a feature that follows an entity's place makes
+  ``R_k`` depend on the places of a step, so each step's likelihood uses Q under that step's
+  rows: one planned row per distinct (function, places it reads) of the demonstrations, all in
+  one batched solve (``normsim.learners.place_rows``); static worlds keep the [K+1, S] solve.
 * Maximum likelihood: mean per-step log-likelihood over every demonstration step, plus
   ``l2 * sum ||W||^2`` over the network's weight matrices (not biases, not theta); Adam
   with separate learning rates for theta and the network. Gradients are autograd's, with
