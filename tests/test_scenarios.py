@@ -176,7 +176,7 @@ def test_validate_with_a_scenario_evaluates_every_cell(tmp_path):
 
 def test_shipped_files_validate():
     summaries, problems = validate_paths([str(ROOT / "scenarios"), str(ROOT / "norms")])
-    assert problems == [] and len(summaries) == 6
+    assert problems == [] and len(summaries) == 8  # 4 scenarios, 4 norm files
 
 
 def test_the_ward_runs_through_every_command(tmp_path, capsys):
