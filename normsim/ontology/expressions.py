@@ -57,8 +57,9 @@ class Vocabulary:
             available["self"] = {**SELF_FIELDS, **self.entity_fields.get(kind, {})}
         if static:
             available = {n: v for n, v in available.items() if n in STATIC_NAMES}
-            if "self" in available:
-                available["self"] = {f: SELF_FIELDS[f] for f in STATIC_SELF_FIELDS}
+            if "self" in available:  # a moving kind's place has its declared type (the marathon runner's is a float)
+                own = self.entity_fields.get(kind, {})
+                available["self"] = {f: own.get(f, SELF_FIELDS[f]) for f in STATIC_SELF_FIELDS}
         return available
 
     def vector_types(self, kind: str | None, static: bool, extra: Mapping[str, FieldTypes | type] | None = None) -> dict[str, Any]:
@@ -212,7 +213,8 @@ def _check_names(
     problems = []
     for name in sorted(set(program.variables()) - bound):
         if name not in available and (static or name not in lists):
-            problems.append(where.error(_find_name(code, name), _unknown_name(name, everything, static, where.field)))
+            known = {**everything, name: None} if static and name in lists else everything  # a kind's list: a moving place
+            problems.append(where.error(_find_name(code, name), _unknown_name(name, known, static, where.field)))
     for found in _MEMBER.finditer(code):
         name, member = found[1], found[2]
         fields = available.get(name)
@@ -229,7 +231,8 @@ def _find_name(code: str, name: str) -> int:
 
 def _static_message(field: str | None) -> str:
     short = (field or "expression").rsplit(".", 1)[-1]
-    return f"`{short}` may only use robot, self.x/self.y/self.index, params and N: it is evaluated once per robot cell"
+    return (f"`{short}` may only use robot, self.x/self.y/self.index, params and N: it is evaluated once per robot cell "
+            f"(and per place of a moving self: to follow a moving entity's place, bind it with for_each)")
 
 
 def _unknown_name(name: str, everything: Mapping[str, Any], static: bool, field: str | None) -> str:
