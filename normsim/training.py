@@ -66,7 +66,7 @@ class TrainConfig:
 
 def check_demonstrations(demos: Demonstrations, world: World, source: str = "demonstrations") -> None:
     """Demonstrations must come from this scenario's shapes: a clear error instead of an index fault."""
-    problems = demonstration_problems(demos, world.mdp, world.context_size)
+    problems = demonstration_problems(demos, world.problem())
     if problems:
         field, message = problems[0]
         origin = f"; these are demonstrations of {provenance.describe(demos.provenance)}" if demos.provenance else ""

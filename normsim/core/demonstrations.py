@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from normsim.core.problem import TabularMDP
+from normsim.core.problem import LearningProblem
 
 
 @dataclass(frozen=True)
@@ -47,17 +47,29 @@ class Demonstrations:
         )
 
 
-def demonstration_problems(demos: Demonstrations, mdp: TabularMDP, context_size: int) -> list[tuple[str, str]]:
-    """What makes ``demos`` unusable on ``mdp`` (field, message), in the order they would fail; [] if none."""
+def demonstration_problems(demos: Demonstrations, problem: LearningProblem) -> list[tuple[str, str]]:
+    """What makes ``demos`` unusable on ``problem`` (field, message), in the order they would fail; [] if none.
+
+    Status columns of a context are scaled to [0, 1]; the places of moving entities (``problem.places``) are cells."""
+    mdp, context_size = problem.mdp, problem.context_size
     problems = []
     if not demos.n_steps:
         problems.append(("states", f"no steps to learn from ({demos.n_episodes} episodes, all empty)"))
     if demos.contexts.ndim != 2 or demos.contexts.shape[1] != context_size:
         columns = demos.contexts.shape[1] if demos.contexts.ndim == 2 else demos.contexts.shape
         problems.append(("contexts", f"{columns} context columns, the scenario has {context_size}"))
-    elif demos.n_steps and not ((demos.contexts >= 0.0) & (demos.contexts <= 1.0)).all():  # NaN too
-        worst = demos.contexts[~((demos.contexts >= 0.0) & (demos.contexts <= 1.0))][0]
-        problems.append(("contexts", f"a context value of {worst:g}, outside the [0, 1] every context field is scaled to"))
+    elif demos.n_steps:
+        scaled = np.ones(context_size, bool)
+        if problem.places is not None:
+            scaled[problem.places.column:problem.places.column + 2 * problem.places.count] = False
+        status, places = demos.contexts[:, scaled], demos.contexts[:, ~scaled]
+        inside = (status >= 0.0) & (status <= 1.0)  # NaN too
+        on_grid = (places >= 0.0) & (places <= mdp.cells.max(initial=0)) & (places == np.round(places))
+        if not inside.all():
+            problems.append(("contexts", f"a context value of {status[~inside][0]:g}, outside the [0, 1] every "
+                                         f"context field is scaled to"))
+        elif not on_grid.all():
+            problems.append(("contexts", f"a moving entity's place {places[~on_grid][0]:g} is no cell of the grid"))
     for key, size in (("states", mdp.n_states), ("actions", mdp.n_actions)):
         values = np.asarray(getattr(demos, key))
         if demos.n_steps and (values.min() < 0 or values.max() >= size):

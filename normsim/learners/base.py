@@ -111,7 +111,7 @@ class Learner(abc.ABC):
 
 def demonstration_arrays(problem: LearningProblem, demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
     """The demonstrations' states and actions as int64, checked against the problem (``ValueError`` if unusable)."""
-    problems = demonstration_problems(demos, problem.mdp, problem.context_size)
+    problems = demonstration_problems(demos, problem)
     if problems:
         raise ValueError(problems[0][1])
     return np.asarray(demos.states, dtype=np.int64), np.asarray(demos.actions, dtype=np.int64)
