@@ -145,7 +145,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(json.dumps(finite({**result, "metric_definitions": describe(world)}), indent=2))
     else:
         print_rates(learner.name, result)
-        print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+        print_rates("expert", cliargs.expert_part(result))
         cliargs.print_meanings(world)
     return 0
 
@@ -183,7 +183,7 @@ def cmd_quickstart(args: argparse.Namespace) -> int:
     print(f"3/3 evaluation on {args.episodes} held-out episodes (never seen in training)")
     result = evaluate_policy(world, LearnerPolicy(learner, world), args.episodes, seed=1)
     print_rates("cnirl", result)
-    print_rates("expert", {"help_rate": result["expert_help_rate"], "avoid_failure_rate": result["expert_avoid_failure_rate"]})
+    print_rates("expert", cliargs.expert_part(result))
     cliargs.print_meanings(world)  # as the scenario file declares them
     print("  the expert's rates are the bar: a good learner is close to them")
     print(f"pictures in {out / 'model'}:")

@@ -105,9 +105,25 @@ def output_folder(path: str, flag: str = "--out") -> Path:
         raise NormsimError(str(error), file=path, field=flag) from None
 
 
+HEADLINE_RATES = ("help_rate", "avoid_failure_rate")
+
+
+def rate_names(metrics: dict[str, Any]) -> list[str]:
+    """The rates of a result, headline first: help, avoid failure, then every other declared ``*_rate``."""
+    others = [k for k in metrics if k.endswith("_rate") and not k.startswith("expert_") and k not in HEADLINE_RATES]
+    return [*HEADLINE_RATES, *others]
+
+
+def expert_part(result: dict[str, Any]) -> dict[str, Any]:
+    """The ``expert_*`` rates of an evaluation, without their prefix."""
+    return {k.removeprefix("expert_"): v for k, v in result.items() if k.startswith("expert_") and k.endswith("_rate")}
+
+
 def print_rates(label: str, metrics: dict[str, Any]) -> None:
+    """One line of rates: help and avoid-failure, then every other declared metric, each by its name."""
     fmt = lambda v: "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"  # noqa: E731
-    print(f"{label:>10}: help {fmt(metrics.get('help_rate'))}  avoid-failure {fmt(metrics.get('avoid_failure_rate'))}")
+    parts = [f"{name.removesuffix('_rate').replace('_', '-')} {fmt(metrics.get(name))}" for name in rate_names(metrics)]
+    print(f"{label:>10}: " + "  ".join(parts))
 
 
 def print_meanings(world) -> None:

@@ -91,30 +91,36 @@ class ExportResult:
 
 
 # --- held-out data ------------------------------------------------------------------------
-def _bound_kind(world: World):
-    """The one entity kind the norms bind to (export reads one reward function per entity of it)."""
-    kinds = {norm.for_each for norm in world.norm_set.norms}
-    if len(kinds) != 1 or None in kinds:
-        raise NormsimError(f"export-norms reads norms bound to one entity kind; {world.scenario.name}'s bind to "
-                           f"{', '.join(sorted(str(k) for k in kinds))}", field="norms")
-    return world.kinds[kinds.pop()]
+@dataclass
+class _Form:
+    """One distinct (kind, applies, target) of the original norms: the slots a learned reward can pay.
+
+    ``maps`` [n, S]: its target on every cell for each of its n entities (one row for a global norm);
+    ``fields``: the kind's bool status fields, the words its activation is written in (none globally)."""
+
+    norm: Norm
+    kind: str | None
+    maps: np.ndarray
+    fields: list[str]
 
 
-def _status_fields(world: World) -> list[str]:
-    spec = _bound_kind(world).spec
-    return [name for name, field in spec.status.items() if field.type == "bool"]
+def _status_fields(world: World, kind: str | None) -> list[str]:
+    if kind is None:
+        return []
+    return [name for name, spec in world.kinds[kind].spec.status.items() if spec.type == "bool"]
 
 
-def _held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The learned policy's own steps: states [T], contexts [T, C], entity statuses [T, N, F] bool."""
+def _held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """The learned policy's own steps: states [T], contexts [T, C], per kind its entities' bool statuses [T, n, F]."""
     from normsim.evaluation.rollout import LearnerPolicy, episode_seed
     from normsim.worlds import ROBOT, make_env, scripted_policy
 
-    fields, kind, n = _status_fields(world), _bound_kind(world).name, _bound_kind(world).count
+    fields = {kind: _status_fields(world, kind) for kind in world.kinds}
     env = make_env(world)
     robot = LearnerPolicy(learner, world)
     humans = {agent: scripted_policy(env, agent) for agent in env.possible_agents[1:]}
-    states, contexts, statuses = [], [], []
+    states, contexts = [], []
+    statuses: dict[str, list[np.ndarray]] = {kind: [] for kind in world.kinds}
     for e in range(episodes):
         s = episode_seed(seed, e)
         observations, _ = env.reset(seed=s)
@@ -122,36 +128,47 @@ def _held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.
         for i, (agent, policy) in enumerate(humans.items(), start=1):
             policy.reset(env, agent, np.random.default_rng([s, i]))
         while env.agents:
-            status = env.status[kind]
-            statuses.append(np.stack([status[f] for f in fields], axis=1) if fields else np.zeros((n, 0), bool))
+            for kind, names in fields.items():
+                n, status = world.kinds[kind].count, env.status[kind]
+                statuses[kind].append(np.stack([np.asarray(status[f], bool).reshape(n) for f in names], axis=1)
+                                      if names else np.zeros((n, 0), bool))
             states.append(env.state_index)
             contexts.append(observations[ROBOT]["observation"][2:])
             actions = {agent: humans[agent].act(observations[agent]) for agent in env.agents[1:]}
             actions[ROBOT] = robot.act(observations[ROBOT])
             observations, *_ = env.step(actions)
-    f = len(fields)
-    return (np.asarray(states, np.int64), np.asarray(contexts, np.float32).reshape(len(states), -1),
-            np.asarray(statuses, bool).reshape(len(states), n, f))
+    T = len(states)
+    return (np.asarray(states, np.int64), np.asarray(contexts, np.float32).reshape(T, -1),
+            {kind: np.asarray(rows, bool).reshape(T, world.kinds[kind].count, len(fields[kind]))
+             for kind, rows in statuses.items()})
 
 
 # --- the reward read-out ------------------------------------------------------------------
-def _forms(world: World) -> list[tuple[Norm, np.ndarray]]:
-    """Distinct (applies, target) pairs of the original norms: (first norm with it, maps [N, S])."""
-    forms: dict[tuple[str, str], tuple[Norm, np.ndarray]] = {}
+def _forms(world: World) -> list[_Form]:
+    """Distinct (kind, applies, target) triples of the original norms, in file order, with their target maps."""
+    forms: dict[tuple[str | None, str, str], _Form] = {}
     for inst in world.instances:
-        key = (inst.norm.applies, inst.norm.target)
-        norm, rows = forms.setdefault(key, (inst.norm, np.zeros((_bound_kind(world).count, world.mdp.n_states))))
-        if norm.id == inst.norm.id:
-            rows[inst.local] = world.targets[inst.index]
+        key = (inst.kind, inst.norm.applies, inst.norm.target)
+        if key not in forms:
+            count = 1 if inst.kind is None else world.kinds[inst.kind].count
+            forms[key] = _Form(inst.norm, inst.kind, np.zeros((count, world.mdp.n_states)), _status_fields(world, inst.kind))
+        form = forms[key]
+        if form.norm.id == inst.norm.id:
+            form.maps[inst.local or 0] = world.targets[inst.index]
     return list(forms.values())
 
 
 def _read_rewards(world: World, rewards: np.ndarray, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least squares ``R_k ~ b + d D + sum C T``: domain coefficients [K+1], target ones [F, N, K+1]."""
-    F, N, S = maps.shape
-    X = np.column_stack([np.ones(S), world.domain_reward, maps.reshape(F * N, S).T])  # [S, 2 + F N]
-    coef, *_ = np.linalg.lstsq(X, rewards.T, rcond=None)  # [2 + F N, K+1]
-    return coef[1], coef[2:].reshape(F, N, -1)
+    """Least squares ``R_k ~ b + d D + sum C T`` over the target maps [M, S] (every form's entity):
+    domain coefficients [K+1], target ones [M, K+1]. A map equal to an earlier one (a permission's target on
+    one entity, the same cells as an obligation's) is not a second regressor: its coefficient stays 0."""
+    M, S = maps.shape
+    keep = [m for m in range(M) if maps[m].any() and not any(np.array_equal(maps[m], maps[j]) for j in range(m))]
+    X = np.column_stack([np.ones(S), world.domain_reward, maps[keep].T])  # [S, 2 + M']
+    coef, *_ = np.linalg.lstsq(X, rewards.T, rcond=None)  # [2 + M', K+1]
+    C = np.zeros((M, rewards.shape[0]))
+    C[keep] = coef[2:]
+    return coef[1], C
 
 
 # --- fitting a condition ----------------------------------------------------------------
@@ -232,19 +249,21 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
         raise NormsimError(f"learner {learner.name!r} has no per-norm rewards and activations to export; "
                            f"export-norms reads models such as cnirl", field="--model") from None
     beta, beta_e = world.scenario.beta, world.scenario.expert_beta
-    fields = _status_fields(world)
     states, contexts, statuses = _held_out(world, learner, episodes, seed + EXPORT_SEED_OFFSET)
     weights = learner.activations(states, contexts)  # [T, K+1]
     forms = _forms(world)
-    d, C = _read_rewards(world, rewards, np.stack([maps for _, maps in forms]))
-    U = np.einsum("tk,fnk->tfn", weights, C)  # learned pay for each form's target of each entity
+    d, C = _read_rewards(world, rewards, np.concatenate([form.maps for form in forms]))
+    U = weights @ C.T  # [T, M]: learned pay for each form's target of each of its entities
     u0 = weights @ d
+    bounds = np.cumsum([0] + [len(form.maps) for form in forms])
 
-    codes = statuses @ (1 << np.arange(len(fields)))  # [T, N] one integer per status combination
     found: list[dict[str, Any]] = []
-    for f, (norm, _) in enumerate(forms):
+    for f, form in enumerate(forms):
+        norm, fields = form.norm, form.fields
+        status = statuses[form.kind] if form.kind is not None else np.zeros((len(states), 1, 0), bool)  # [T, n, F]
+        codes = status @ (1 << np.arange(len(fields)))  # [T, n] one integer per status combination
         for modality, sign in ((m, float(modality_sign(m))) for m in SIGNED):
-            score = sign * U[:, f, :]
+            score = sign * U[:, bounds[f]:bounds[f + 1]]
             groups, inverse, counts = np.unique(codes.ravel(), return_inverse=True, return_counts=True)
             means = np.bincount(inverse, weights=score.ravel()) / counts
             peak = means.max()
@@ -253,9 +272,9 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
             keys = ((groups[:, None] >> np.arange(len(fields))) & 1).astype(bool)
             condition = _fit_condition(keys, means >= threshold * peak, counts)
             found.append({"norm": norm, "modality": modality, "score": score, "condition": _cel(fields, condition),
-                          "deactivation": _cel(fields, condition, negate=True), "active": _holds(condition, statuses)})
+                          "deactivation": _cel(fields, condition, negate=True), "active": _holds(condition, status)})
 
-    originals = {(norm.applies, norm.target, norm.modality): norm for norm in world.norm_set.norms}
+    originals = {(norm.for_each, norm.applies, norm.target, norm.modality): norm for norm in world.norm_set.norms}
     norms_out = []
     for x in found:
         norm, active = x["norm"], x["active"]
@@ -266,12 +285,13 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
             steps, entities = np.nonzero(active)
             paid = x["score"][steps, entities]
         ratio = paid.mean() / u0[steps].mean() if steps.size and u0[steps].mean() > 0 else 0.0
-        same = originals.get((norm.applies, norm.target, x["modality"]))
+        same = originals.get((norm.for_each, norm.applies, norm.target, x["modality"]))
         norms_out.append({
             "id": same.id if same else f"learned_{x['modality']}_{norm.id}",
             "description": f"Exported from {learner.name}: {x['modality']} on the target of {norm.id}, "
                            f"active while {x['condition']}.",
-            "modality": x["modality"], "for_each": norm.for_each, "applies": norm.applies, "target": norm.target,
+            "modality": x["modality"], **({"for_each": norm.for_each} if norm.for_each else {}),
+            "applies": norm.applies, "target": norm.target,
             "activation": x["condition"], "deactivation": x["deactivation"],
             "sanction": float(ratio) if ratio > min_sanction else 1.0,  # the closed form; calibrated below
             "authority": (same or norm).authority, "priority": (same or norm).priority,
@@ -292,7 +312,7 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     header = (
         f"# Exported by `normsim export-norms` from the model {Path(model_dir)} ({learner.name}, "
         f"{learner.iteration} iterations, seed {info['seed']}),\n"
-        f"# trained on scenario {world.scenario.name} with {_bound_kind(world).count} {_bound_kind(world).name} "
+        f"# trained on scenario {world.scenario.name} with {', '.join(k.describe() for k in world.kinds.values())} "
         f"(norm file {world.scenario.norms_path.name}). Read off the model, not written by hand.\n"
         f"# Fitted on {len(states)} steps of {episodes} held-out episodes of the learned policy (seed {seed}): activation\n"
         f"# at threshold {threshold:g}; sanctions calibrated at expert_beta {world.scenario.expert_beta:g}. Mean log-likelihood of\n"
@@ -314,17 +334,20 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
     from normsim.planning import solve_q
 
     factors = 2.0 ** np.linspace(-3, 3, steps)
-    mdp, beta_e, N = exported.mdp, exported.scenario.expert_beta, _bound_kind(exported).count
+    mdp, beta_e = exported.mdp, exported.scenario.expert_beta
     cells = [tuple(c) for c in mdp.cells[states].tolist()]
     w = np.stack([norm_weights(exported, a, c) for a, c in zip(active, cells)])  # [T, K'+1], the expert's rule
     M, G = len(norms_out), len(factors)
     base = np.array([modality_sign(n["modality"]) * n["sanction"] for n in norms_out])  # [M]
-    maps = exported.targets[1:].reshape(M, N, -1)  # [M, N, S]
-    R = np.concatenate([exported.domain_reward[None], (base[:, None, None, None] * factors[None, :, None, None]
-                                                       * maps[:, None]).reshape(M * G * N, -1)])
-    Q = solve_q(mdp, R, beta_e)[:, states]  # [1 + M G N, T, A]
-    Qm = Q[1:].reshape(M, G, N, len(states), -1)
-    parts = np.einsum("tmn,mgnta->mgta", w[:, 1:].reshape(-1, M, N), Qm)  # each norm's share of Qbar
+    blocks = [block for _, block in exported.norm_blocks]  # each norm's instances (its kind's entities, or one)
+    maps = [exported.targets[1:][block] for block in blocks]  # per norm [n_m, S]
+    R = np.concatenate([exported.domain_reward[None], *((base[m] * factors[:, None, None] * maps[m][None]).reshape(-1, mdp.n_states)
+                                                         for m in range(M))])
+    Q = solve_q(mdp, R, beta_e)[:, states]  # [1 + sum_m G n_m, T, A]
+    offsets = np.cumsum([1] + [G * len(maps[m]) for m in range(M)])
+    parts = np.stack([np.einsum("tn,gnta->gta", w[:, 1:][:, blocks[m]],
+                                Q[offsets[m]:offsets[m + 1]].reshape(G, len(maps[m]), len(states), -1))
+                      for m in range(M)])  # [M, G, T, A]: each norm's share of Qbar
     domain = w[:, :1] * Q[0]
     valid = mdp.valid[states]
 

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from normsim.demos import Demonstrations
+from normsim.generator import GeneratedScenario, random_scenario  # noqa: F401  (re-exported: normsim.testing.random_scenario)
 from normsim.planning import DeterministicTransitions, boltzmann_policy, mixed_q, soft_value_iteration
 from normsim.worlds.tabular import ActivationBlock, LearningProblem, RewardSpec, TabularMDP
 

@@ -115,8 +115,7 @@ def evaluate_policy(world: World, policy: Any, episodes: int, seed: int, progres
     expert = expert_rates(world, episodes, eval_seed)
     return {
         **{k: v for k, v in learned.metrics.items()},
-        "expert_help_rate": expert["help_rate"],
-        "expert_avoid_failure_rate": expert["avoid_failure_rate"],
+        **{f"expert_{k}": expert[k] for k in learned.metrics},  # every declared metric, the expert's beside it
         "episodes": episodes,
         "norms": learned.norms,
         "expert_norms": expert["norms"],
@@ -356,8 +355,7 @@ def _loop(world: World, learner: Learner, config: TrainConfig, checkpoint: Path,
                        "seconds": time.perf_counter() - start}
                 if config.eval_every and learner.iteration % config.eval_every == 0:
                     rates = evaluate_policy(world, policy, config.eval_episodes, config.seed)
-                    row.update({k: rates[k] for k in ("help_rate", "avoid_failure_rate", "expert_help_rate",
-                                                      "expert_avoid_failure_rate")})
+                    row.update({k: rates[k] for k in (*world.scenario.metrics, *(f"expert_{m}" for m in world.scenario.metrics))})
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 good, good_iteration = _snapshot(state), learner.iteration  # complete: its row is written

@@ -54,13 +54,20 @@ def table(jobs: Sequence[Job], result: SweepResult) -> list[dict[str, Any]]:
         else:
             curve = done["curve"]
             last = lambda key: curve[key][-1] if curve[key] else None  # noqa: E731
-            row.update(help_rate=last("help_rate"), avoid_failure_rate=last("avoid_failure_rate"),
-                       expert_help_rate=done["expert"]["help_rate"],
-                       expert_avoid_failure_rate=done["expert"]["avoid_failure_rate"],
-                       log_likelihood=last("log_likelihood"),
+            for name in done["expert"]:  # every declared metric: the learner's last evaluation and the expert's
+                row.update({name: last(name) if name in curve else None, f"expert_{name}": done["expert"][name]})
+            row.update(log_likelihood=last("log_likelihood"),
                        seconds_per_iteration=done["timing"]["seconds_per_iteration"], status="done")
         rows.append(row)
     return rows
+
+
+def columns(rows: Sequence[dict[str, Any]]) -> tuple[str, ...]:
+    """``COLUMNS``, with every further declared metric (a scenario's third) and its expert's value before the log-likelihood."""
+    extra = [k for r in rows for k in r if k.endswith("_rate") and not k.startswith("expert_") and k not in COLUMNS]
+    extra = list(dict.fromkeys(extra))
+    at = COLUMNS.index("log_likelihood")
+    return (*COLUMNS[:at], *(c for name in extra for c in (name, f"expert_{name}")), *COLUMNS[at:])
 
 
 def _band(values: list[float]) -> tuple[float, float, float]:
@@ -105,7 +112,7 @@ def run(grid: Grid, out: str | Path, options: SweepOptions = SweepOptions()) -> 
     numbers, sheet = out / "results.json", out / "results.csv"
     write_atomic(numbers, json.dumps(finite({"grid": grid.__dict__, "rows": rows}), indent=1, default=list) + "\n")
     text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer = csv.DictWriter(text, fieldnames=columns(rows), extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
     write_atomic(sheet, text.getvalue())

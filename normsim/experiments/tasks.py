@@ -54,9 +54,8 @@ def train_task(job: Job, workdir: Path) -> dict[str, Any]:
     last = evaluated[-1] if evaluated else {}
     return {
         "demo_steps": demos.n_steps,
-        "curve": {key: [r[key] for r in evaluated]
-                  for key in ("iteration", "log_likelihood", "help_rate", "avoid_failure_rate")},
-        "expert": {"help_rate": last.get("expert_help_rate"), "avoid_failure_rate": last.get("expert_avoid_failure_rate")},
+        "curve": {key: [r.get(key) for r in evaluated] for key in ("iteration", "log_likelihood", *world.scenario.metrics)},
+        "expert": {name: last.get(f"expert_{name}") for name in world.scenario.metrics},  # every declared metric
         "timing": {"seconds_per_iteration": sum(r["seconds"] for r in rows) / max(len(rows), 1), "wall_seconds": wall},
     }
 
