@@ -171,6 +171,45 @@ def _read_rewards(world: World, rewards: np.ndarray, maps: np.ndarray) -> tuple[
     return coef[1], C
 
 
+def reward_labels(world: World, rewards: np.ndarray) -> list[str]:
+    """A name for each learned reward function ``rewards`` [K+1, S], by what it pays (as the export reads it).
+
+    A function is named where it peaks: the cell of its largest deviation from its median, up (it pays
+    there: an obligation, or the domain on a goal cell) or down (a prohibition). Among the original norms
+    whose target is full on that cell and whose modality has that sign, the one whose target map the
+    function's least-squares read-out (``_read_rewards``) weighs most with that sign names it
+    (``serve_guest[2]``); the domain task names a function that peaks up on a goal cell and pays the domain
+    reward. Otherwise it is ``function k (unlabelled)``. Labels are not unique: two functions may pay
+    the same target."""
+    from normsim.ontology.norms import modality_sign
+
+    forms = _forms(world)
+    maps = np.concatenate([form.maps for form in forms])  # [M, S]
+    d, C = _read_rewards(world, rewards, maps)
+    owner = [(form, i) for form in forms for i in range(len(form.maps))]
+    by_form = {(n.for_each, n.applies, n.target, n.modality): n for n in world.norm_set.norms}
+    labels = []
+    for k, reward in enumerate(np.asarray(rewards, np.float64)):
+        deviation = reward - np.median(reward)
+        peak = int(np.argmax(np.abs(deviation)))
+        sign = 1.0 if deviation[peak] > 0 else -1.0
+        label = f"function {k} (unlabelled)"
+        if abs(deviation[peak]) > 1e-9:
+            best = 0.0
+            if sign > 0 and world.goal[peak] and d[k] > 0:
+                label, best = "domain", d[k] * world.domain_reward[peak]
+            for m in np.flatnonzero(maps[:, peak] >= 1.0):
+                form, local = owner[m]
+                for modality in SIGNED:
+                    norm = by_form.get((form.kind, form.norm.applies, form.norm.target, modality))
+                    pay = sign * C[m, k]
+                    if norm is not None and modality_sign(modality) == sign and pay > best:
+                        best = pay
+                        label = norm.id if form.kind is None else f"{norm.id}[{local}]"
+        labels.append(label)
+    return labels
+
+
 # --- fitting a condition ----------------------------------------------------------------
 # A condition is a tuple of terms (a disjunction); a term is one value per status field:
 # 1 (the field holds), 0 (it does not) or -1 (not tested). () is "false", ((-1, ...),) "true".

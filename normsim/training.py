@@ -547,12 +547,16 @@ def save_pictures(world: World, learner: Learner, demos: Demonstrations, out: Pa
     """Reward maps of every reward function, the activation along one episode, the training curve."""
     from normsim.viz import plot_activation, plot_reward_maps, plot_training_curve
 
+    from normsim.export import reward_labels
+
     grid, names = world.scenario.grid, [r.name for r in world.rewards]
     saved = []
     try:
-        maps = learner.rewards().reshape(len(names), grid.height, grid.width).transpose(0, 2, 1)
-        plot_reward_maps(maps, names, out / "reward_maps.png", goal_cells=world.scenario.domain.goal,
-                         entity_cells=[tuple(c) for c in world.fixed_cells.tolist()])
+        rewards = learner.rewards()
+        maps = rewards.reshape(len(names), grid.height, grid.width).transpose(0, 2, 1)
+        # each panel named by the norm target its function pays, not by its slot (slots are interchangeable)
+        plot_reward_maps(maps, reward_labels(world, rewards), out / "reward_maps.png", goal_cells=world.scenario.domain.goal,
+                         entity_cells={k.name: k.cells.tolist() for k in world.kinds.values() if not k.spec.moves})
         saved.append(out / "reward_maps.png")
     except NotImplementedError:
         pass

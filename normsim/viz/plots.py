@@ -33,6 +33,7 @@ __all__ = [
 ]
 
 DPI = 110
+KIND_MARKERS = ("*", "o", "s", "^", "D", "P", "X")  # one per entity kind in a reward map's legend, in declaration order
 
 _STYLE = {
     "font.size": 9,
@@ -104,12 +105,12 @@ def plot_reward_maps(
     names: Sequence[str],
     path: str | os.PathLike,
     goal_cells: Iterable = (),
-    entity_cells: Iterable = (),
+    entity_cells: Iterable | Mapping[str, Iterable] = (),
     *,
     shared_colorbar: bool = False,
     orientation: str = "auto",
     suptitle: str = "",
-) -> None:
+) -> list[str]:
     """A grid of heat maps, one per reward function ``maps[k]`` (``[width, height]``, ``[x, y]``).
 
     Square-ish maps are laid out in a near-square grid, x right and y up; tall
@@ -117,7 +118,9 @@ def plot_reward_maps(
     (y right, x up) one per row, as in :mod:`normsim.viz.frames`.  Each panel
     has its own colour bar unless ``shared_colorbar`` (reward scales of
     different functions usually differ).  Goal cells are outlined, entity cells
-    (guests, supply locations) marked with a star.
+    marked: ``entity_cells`` a mapping ``{kind: cells}`` gives each kind its own
+    marker (``KIND_MARKERS``, in order) and a legend entry; plain cells are all stars.
+    Returns the legend's entries (none for plain cells).
     """
     maps = np.asarray(maps, dtype=float)
     if maps.ndim == 2:
@@ -135,7 +138,9 @@ def plot_reward_maps(
     horizontal = orientation == "horizontal"
     ncols_d, nrows_d = (height, width) if horizontal else (width, height)
     goals = _cells(goal_cells, "goal_cells")
-    ents = _cells(entity_cells, "entity_cells")
+    by_kind = dict(entity_cells) if isinstance(entity_cells, Mapping) else {"": entity_cells}
+    kinds = [(kind, _cells(cells, "entity_cells"), KIND_MARKERS[i % len(KIND_MARKERS)] if kind else "*")
+             for i, (kind, cells) in enumerate(by_kind.items())]
 
     if horizontal:
         cols, rows = 1, K
@@ -193,10 +198,11 @@ def plot_reward_maps(
                                        edgecolor="black", linewidth=2.4, zorder=3))
                 ax.add_patch(Rectangle((u - 0.45, v - 0.45), 0.9, 0.9, fill=False,
                                        edgecolor="white", linewidth=1.0, zorder=3.1))
-            if len(ents):
-                u, v = (ents[:, 1], ents[:, 0]) if horizontal else (ents[:, 0], ents[:, 1])
-                ax.plot(u, v, linestyle="none", marker="*", markersize=8, markerfacecolor="black",
-                        markeredgecolor="white", markeredgewidth=0.6, zorder=4)
+            for kind, ents, marker in kinds:
+                if len(ents):
+                    u, v = (ents[:, 1], ents[:, 0]) if horizontal else (ents[:, 0], ents[:, 1])
+                    ax.plot(u, v, linestyle="none", marker=marker, markersize=8 if marker == "*" else 6,
+                            markerfacecolor="black", markeredgecolor="white", markeredgewidth=0.6, zorder=4)
             ax.set_title(str(names[k]), fontsize=9, pad=3)
             last_row = (k // cols == rows - 1) or (k + cols >= K)
             if horizontal:
@@ -217,7 +223,16 @@ def plot_reward_maps(
             cb = fig.colorbar(images[0], ax=axes.ravel().tolist(), fraction=0.03, pad=0.02)
             cb.set_label("reward")
             cb.ax.tick_params(labelsize=7)
+        legend = [(kind, marker) for kind, ents, marker in kinds if kind and len(ents)]
+        if legend:
+            handles = [Line2D([], [], linestyle="none", marker=m, markersize=7, markerfacecolor="black",
+                              markeredgecolor="white", label=kind) for kind, m in legend]
+            if len(goals):
+                handles.append(Line2D([], [], linestyle="none", marker="s", markersize=8, markerfacecolor="none",
+                                      markeredgecolor="black", markeredgewidth=2, label="goal"))
+            fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
         _save(fig, path)
+        return [h.get_label() for h in handles] if legend else []
 
 
 # --------------------------------------------------------------------------- #
