@@ -267,6 +267,8 @@ def _hyperparameter_problem(key: str, value: Any, default: Any) -> str | None:
             return f"must be >= 0, got {x}"
         return None
 
+    if default == "auto":  # a setting chosen by the world's shape, or given: the learner checks which values it takes
+        return None
     if isinstance(default, bool):
         return None if isinstance(value, bool) else f"must be true or false, got {str(value)[:40]!r}"
     if isinstance(default, (int, float)):
@@ -547,7 +549,7 @@ def save_pictures(world: World, learner: Learner, demos: Demonstrations, out: Pa
     """Reward maps of every reward function, the activation along one episode, the training curve."""
     from normsim.viz import plot_activation, plot_reward_maps, plot_training_curve
 
-    from normsim.export import reward_labels
+    from normsim.readout import reward_labels
 
     grid, names = world.scenario.grid, [r.name for r in world.rewards]
     saved = []

@@ -316,13 +316,15 @@ def test_full_batch_where_rows_are_few(small):
 
 
 def test_checkpoint_from_before_minibatches_loads(small):
-    """A state saved without batch_size (today's CNIRL) loads: it trained on the full batch."""
-    learner = CNIRL(small.problem, seed=0)
+    """A state saved without batch_size (today's CNIRL) loads: it trained on the full batch (a model folder
+    records its settings, so it is rebuilt with them, not with today's ``auto`` defaults)."""
+    before = {"batch_size": None, "activation": "joint", "structured": False}
+    learner = CNIRL(small.problem, seed=0, **before)
     learner.setup(small.demos)
     learner.train_step()
     state = learner.state_dict()
     del state["hyperparameters"]["batch_size"]
-    fresh = CNIRL(small.problem, seed=0)
+    fresh = CNIRL(small.problem, seed=0, **before)
     fresh.setup(small.demos)
     fresh.load_state_dict(state)
     assert fresh.iteration == 1

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from normsim.evaluation.rollout import rollout
-from normsim.export import reward_labels
+from normsim.readout import reward_labels
 from normsim.learners.cnirl import CNIRL
 from normsim.testing import check_plot, random_scenario
 from normsim.viz import plot_reward_maps

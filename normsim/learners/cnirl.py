@@ -71,6 +71,24 @@ from normsim.planning import DeterministicTransitions, SolveRecord, masked_logit
 from normsim.worlds.tabular import LearningProblem
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+AUTO = "auto"
+# The defaults' rule (``auto``), by the world's shape, never by its name (docs/generality.md has the measurements):
+# a room of many entities the robot watches gets the network shared per kind and the norm file's structure;
+# many merged demonstration rows get fixed-size minibatches (the full batch while it costs no more).
+PER_ENTITY_FROM = 10  # watched entities (of every kind the robot sees) from which ``activation=auto`` is per_entity
+AUTO_FULL_BATCH_ROWS = 4096  # ``batch_size=auto``: the full batch up to this many merged rows ...
+AUTO_BATCH = 1024  # ... and minibatches of this many steps beyond
+
+
+def auto_activation(problem: LearningProblem) -> str:
+    """``activation=auto``: ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` entities or more, else ``joint``."""
+    watched = sum(block.count for block in problem.activation_blocks)
+    return "per_entity" if watched >= PER_ENTITY_FROM else "joint"
+
+
+def auto_batch_size(rows: int) -> int | None:
+    """``batch_size=auto``: None (the full batch) up to ``AUTO_FULL_BATCH_ROWS`` merged rows, else ``AUTO_BATCH``."""
+    return None if rows <= AUTO_FULL_BATCH_ROWS else AUTO_BATCH
 STATE_FORMAT = "normsim.cnirl"
 STATE_VERSION = 1
 
@@ -122,25 +140,31 @@ class CNIRL(Learner):
         vi_max_iter: int = 1000,
         anderson: int = 1,
         extrapolate: bool = True,
-        structured: bool = False,
-        batch_size: int | None = None,
-        activation: str = "joint",
+        structured: bool | str = AUTO,
+        batch_size: int | str | None = AUTO,
+        activation: str = AUTO,
     ) -> None:
         if dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
         if nonlinearity not in NONLINEARITIES:
             raise ValueError(f"nonlinearity must be one of {sorted(NONLINEARITIES)}, got {nonlinearity!r}")
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"activation must be one of {list(ACTIVATIONS)}, got {activation!r}")
+        if activation not in (*ACTIVATIONS, AUTO):
+            raise ValueError(f"activation must be one of {[*ACTIVATIONS, AUTO]}, got {activation!r}")
+        if not isinstance(structured, bool) and structured != AUTO:
+            raise ValueError(f"structured must be true, false or {AUTO!r}, got {structured!r}")
         hidden = tuple(int(h) for h in hidden)
-        if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1):
-            raise ValueError(f"batch_size must be a positive integer or None (full batch), got {batch_size!r}")
-        batch_size = None if batch_size is None else int(batch_size)
+        if batch_size is not None and batch_size != AUTO and (
+                isinstance(batch_size, (bool, str)) or int(batch_size) != batch_size or batch_size < 1):
+            raise ValueError(f"batch_size must be a positive integer, None (full batch) or {AUTO!r}, got {batch_size!r}")
+        batch_size = batch_size if batch_size in (None, AUTO) else int(batch_size)
         super().__init__(problem, seed=seed, lr_theta=lr_theta, lr_alpha=lr_alpha, l2=l2, hidden=hidden,
                          nonlinearity=nonlinearity, theta_init=theta_init, dtype=dtype, vi_tol=vi_tol,
                          adjoint_tol=adjoint_tol, vi_max_iter=vi_max_iter, anderson=anderson, extrapolate=extrapolate,
                          structured=structured, batch_size=batch_size, activation=activation)
-        self.batch_size, self.activation = batch_size, activation
+        # ``auto`` resolved by the world's shape (the hyperparameters keep "auto"; the model is rebuilt the same way)
+        activation = auto_activation(problem) if activation == AUTO else activation
+        structured = (activation == "per_entity") if structured == AUTO else structured  # the two go together
+        self.batch_size, self.activation, self.structured = batch_size, activation, structured
         self.dtype = _DTYPES[dtype]
         self.l2, self.vi_tol, self.adjoint_tol, self.vi_max_iter = float(l2), float(vi_tol), float(adjoint_tol), int(vi_max_iter)
         self.anderson, self.extrapolate = int(anderson), bool(extrapolate)
@@ -268,17 +292,22 @@ class CNIRL(Learner):
         log_p = torch.log_softmax(masked_logits(qbar_T, d["valid_T"].index_select(1, rows), self.beta), dim=0)
         return log_p.gather(0, d["step_actions"].index_select(0, batch).unsqueeze(0)).mean()
 
+    def effective_batch_size(self) -> int | None:
+        """The steps drawn per iteration (None: the full batch), ``auto`` resolved by the merged rows."""
+        rows = self._require_demos()["states"].shape[0]
+        return auto_batch_size(rows) if self.batch_size == AUTO else self.batch_size
+
     def uses_minibatches(self) -> bool:
         """Whether ``train_step`` samples steps: only where a batch is smaller than the merged rows
         (else the full batch costs no more and is exact)."""
-        d = self._require_demos()
-        return self.batch_size is not None and self.batch_size < d["states"].shape[0]
+        size = self.effective_batch_size()
+        return size is not None and size < self._require_demos()["states"].shape[0]
 
     def draw_batch(self) -> Tensor:
         """``batch_size`` demonstration steps, uniformly with replacement, from the learner's generator
         (saved in checkpoints, so a resumed run draws the same batches)."""
         n_steps = self._require_demos()["step_rows"].shape[0]
-        return torch.randint(n_steps, (int(self.batch_size or n_steps),), generator=self._generator)
+        return torch.randint(n_steps, (int(self.effective_batch_size() or n_steps),), generator=self._generator)
 
     def _keep_signs(self) -> None:
         """Clip the weights that ``structured`` signs back to their modality's sign (a projected step)."""
@@ -369,6 +398,7 @@ class CNIRL(Learner):
             raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state (format={state.get('format')!r}, version={state.get('version')!r})")
         # Checkpoints from before minibatches and activation choices: the full batch, the joint network.
         check_hyperparameters({"batch_size": None, "activation": "joint", **state["hyperparameters"]}, self.hyperparameters)
+        # (a model saved before ``auto`` names its settings; it is rebuilt from its model.json with them)
         if tuple(state["theta"].shape) != tuple(self.theta.shape):
             raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit this problem's {tuple(self.theta.shape)}")
         check_optimizer_state(self._optimizer, state["optimizer"])  # before anything is changed
