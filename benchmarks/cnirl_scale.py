@@ -10,12 +10,13 @@ side by side in this one process, stepped in turn so that a shared machine slows
 * ``baseline``: today's CNIRL (``benchmarks/baseline_cnirl.py``, a verbatim copy of
   normsim/learners/cnirl.py before minibatches, on its own copy of today's planning module,
   ``baseline_planning.py``): the full batch every iteration;
-* ``full_batch``: ``normsim.learners.cnirl.CNIRL()`` with its defaults, the same settings on
-  today's code (the speed-up of the iteration itself);
+* ``full_batch``: ``normsim.learners.cnirl.CNIRL(batch_size=None, activation="joint", structured=False)``,
+  the defaults before ``auto``, on today's code (the speed-up of the iteration itself);
 * ``minibatch``: ``normsim.learners.cnirl.CNIRL(batch_size=B)``: B demonstration steps drawn
   per iteration (the full batch where the merged rows are fewer than B);
 * ``per_entity``: the same with ``activation="per_entity", structured=True`` (the settings
-  README advises for large rooms: one activation network per kind, shared by its entities).
+  README advises for large rooms: one activation network per kind, shared by its entities);
+* ``default``: ``CNIRL()``, its ``auto`` settings chosen by the world's shape (docs/generality.md).
 
 Reported per learner: the median seconds of ``train_step`` after ``--warmup`` steps, the
 demonstration rows (merged (state, context) pairs; per iteration B for minibatches), and the
@@ -55,7 +56,7 @@ from normsim.learners.cnirl import CNIRL
 from normsim.worlds import make_world
 
 RESULTS = ROOT / "benchmarks" / "results"
-LEARNERS = ("baseline", "full_batch", "minibatch", "per_entity")
+LEARNERS = ("baseline", "full_batch", "minibatch", "per_entity", "default")
 
 
 def baseline_class() -> type:
@@ -104,10 +105,12 @@ def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split,
     world = make_world(scenario, objects=objects)
     demos = demonstrations(scenario, objects, args.demos, args.demos_dir)
     learners = {"baseline": Baseline(world.problem(), seed=0),
-                "full_batch": CNIRL(world.problem(), seed=0),
-                "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size),
+                "full_batch": CNIRL(world.problem(), seed=0, batch_size=None, activation="joint", structured=False),
+                "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="joint",
+                                   structured=False),
                 "per_entity": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="per_entity",
-                                    structured=True)}
+                                    structured=True),
+                "default": CNIRL(world.problem(), seed=0)}  # the ``auto`` settings, by the world's shape
     for learner in learners.values():
         learner.setup(demos)
         split.watch(learner)
@@ -176,8 +179,8 @@ def plot(rows: list[dict], path: Path, batch_size: int) -> None:
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4.2), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios):
         labels = {"baseline": "full batch (today's)", "full_batch": "full batch", "minibatch": f"batch_size={batch_size}",
-                  "per_entity": f"batch_size={batch_size}, per_entity"}
-        for learner, style in zip(LEARNERS, ("o--", "x-", "s-", "^-")):
+                  "per_entity": f"batch_size={batch_size}, per_entity", "default": "default (auto)"}
+        for learner, style in zip(LEARNERS, ("o--", "x-", "s-", "^-", "D-")):
             pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
                          if r["scenario"] == scenario and r["learner"] == learner)
             if pts:

@@ -56,7 +56,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoints", type=int, nargs="*", default=[100, 200])
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--out", default="benchmarks/results/generality.json")
+    p.add_argument("--from-rows", help="summarise the rows of a cut-short run (its .partial.json) instead of running")
     args = p.parse_args(argv)
+    if args.from_rows:
+        rows = json.loads(Path(args.from_rows).read_text())
+        rows = rows["rows"] if isinstance(rows, dict) else rows  # a finished run's JSON, or a cut-short run's rows
+        result = {"command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
+                  "cut_short": True, "summary": summarise(rows), "rows": rows}
+        Path(args.out).write_text(json.dumps(_finite(result), indent=1) + "\n")
+        Path(args.out).with_suffix(".md").write_text(markdown(result["summary"], rows))
+        plot(rows, Path(args.out).with_suffix(".png"))
+        print(json.dumps(result["summary"], indent=1))
+        return 0
 
     folder = Path(tempfile.mkdtemp(prefix="generality-"))
     cases = [("generated", seed) for seed in range(args.first_seed, args.first_seed + args.generated)]
@@ -81,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
               "wall_seconds": time.perf_counter() - start, "summary": summary, "rows": rows}
     out.write_text(json.dumps(_finite(result), indent=1) + "\n")
     out.with_suffix(".partial.json").unlink(missing_ok=True)
+    out.with_suffix(".md").write_text(markdown(summary, rows))
     plot(rows, out.with_suffix(".png"))
     print(json.dumps(summary, indent=1))
     return 0
@@ -197,6 +209,33 @@ def summarise(rows: list[dict]) -> dict:
                 "train_seconds": _quartiles([r["train_seconds"] for r in part]),
             }
     return summary
+
+
+def markdown(summary: dict, rows: list[dict]) -> str:
+    """The distribution table (min / q1 / median / q3 / max) per learner and the per-case table, as Markdown."""
+    f = lambda q, key: "-" if not q else f"{q[key]:.3f}"  # noqa: E731
+    lines = ["| learner / scenarios | cases | help / expert's: min / q1 / median / q3 / max | avoid failure - expert's: "
+             "min / q1 / median / q3 / max | meet the bar | meet the floor | training s (median) |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for name, s in summary.items():
+        h, a = s["help_ratio"], s["avoid_gap"]
+        lines.append(f"| {name} | {s['cases']} | {' / '.join(f(h, k) for k in ('min', 'q1', 'median', 'q3', 'max'))} | "
+                     f"{' / '.join(f(a, k) for k in ('min', 'q1', 'median', 'q3', 'max'))} | {s['meets_bar']} | "
+                     f"{s['meets_floor']} | {f(s['train_seconds'], 'median')} |")
+    lines += ["", "| case | shape (cells, reward functions, watched entities, kinds) | learner | help (expert) | "
+              "avoid failure (expert) | other metrics (expert) | training s |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    n = lambda v: "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"  # noqa: E731
+    for r in rows:
+        if r.get("status") != "done":
+            continue
+        shape = r["shape"]
+        m, e = r["metrics"], r["expert"]
+        others = ", ".join(f"{k} {n(m[k])} ({n(e[k])})" for k in m if k not in ("help_rate", "avoid_failure_rate"))
+        lines.append(f"| {r['case']} | {shape['cells']}, {shape['rewards']}, {shape['watched']}, {shape['kinds']} | "
+                     f"{r['learner']}{' (default)' if r['learner'] == r['default_variant'] else ''} | "
+                     f"{n(m.get('help_rate'))} ({n(e.get('help_rate'))}) | {n(m.get('avoid_failure_rate'))} "
+                     f"({n(e.get('avoid_failure_rate'))}) | {others or '-'} | {r['train_seconds']:.1f} |")
+    return "\n".join(lines) + "\n"
 
 
 def _quartiles(values: list[float]) -> dict:

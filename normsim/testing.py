@@ -12,6 +12,9 @@ for norms in ``("help",)`` or ``("help", "avoid")``. The expert acts Boltzmann o
 the nearest wanting guest, and (with "avoid") avoid every guest that does not want,
 weighted equally with the domain task. Used by tests and by benchmarks/cnirl_iteration.py.
 
+``random_scenario`` (from ``normsim.generator``): a generated scenario + norm file pair, written as YAML and
+loaded as a user's file is (property tests, the generality benchmark).
+
 ``tensors_equal``: where two checkpoint trees differ (exact comparison, for resume tests).
 ``check_plot``: a plot file decodes to a picture of a plausible size with coloured marks (a curve).
 """

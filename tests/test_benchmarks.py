@@ -100,7 +100,7 @@ def test_scale_benchmark_times_todays_learner_on_todays_planning(monkeypatch, tm
                "--iterations", "2", "--warmup", "1", "--rounds", "2", "--out", str(out)) == 0
     result = json.loads(out.read_text())
     rows = {row["learner"]: row for row in result["rows"]}
-    assert set(rows) == {"baseline", "full_batch", "minibatch", "per_entity"} and len(result["rows"]) == 4
+    assert set(rows) == {"baseline", "full_batch", "minibatch", "per_entity", "default"} and len(result["rows"]) == 5
     assert all(row["planning_seconds"] > 0 for row in rows.values())
     for row in rows.values():  # one row per learner and size: the median over the rounds
         assert len(row["rounds_seconds"]) == 2 and min(row["rounds_seconds"]) <= row["seconds_per_iteration"]

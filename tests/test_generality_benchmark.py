@@ -33,3 +33,4 @@ def test_generality_benchmark_smoke(tmp_path):
     assert set(quartiles) >= {"min", "q1", "median", "q3", "max"} and quartiles["min"] <= quartiles["max"]
     assert isinstance(result["summary"]["default/generated"]["misses"], list)
     check_plot(out.with_suffix(".png"), min_coloured=50)
+    assert "| default/generated |" in out.with_suffix(".md").read_text()

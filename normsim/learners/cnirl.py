@@ -8,7 +8,7 @@ Model
   ``x = problem.activation_features(s, c)`` standardised by the demonstrations' mean and
   std; hidden layers 16-20-10 with tanh (smooth, so the finite-difference check is exact
   and nothing dies; the inputs are standardised, so tanh does not saturate at the start).
-  ``activation`` (``normsim.learners.activation``): ``"joint"`` (default, the paper's) is one
+  ``activation`` (``normsim.learners.activation``): ``"joint"`` (the paper's) is one
   MLP over all of x; ``"per_entity"`` scores each instance with a network shared by the
   entities of its kind, from its entity's columns and a summary of the room (fixed size
   whatever N; it reads which norm and entity each function belongs to, like ``structured``).
@@ -16,7 +16,11 @@ Model
   where ``Q*_k`` is the log-mean-exp soft value iteration of ``R_k`` (``normsim.planning``):
   one batched solve over ``[K+1, S, A]`` per iteration, warm-started from the last one,
   never a solve over states x contexts -- the linear-in-norms cost of the paper.
-* ``structured`` (default False): with True, each reward function may use only the shared
+* Defaults (``auto``, by the world's shape, never its name; docs/generality.md): ``activation`` is
+  ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` (10) entities or more, else ``joint``;
+  ``structured`` follows it (the two go together); ``batch_size`` is the full batch up to
+  ``AUTO_FULL_BATCH_ROWS`` merged rows, else ``AUTO_BATCH``-step minibatches.
+* ``structured`` (``auto``, see above): with True, each reward function may use only the shared
   features and its own entity's, whose weights keep the sign of its norm's modality (+
   obligation, - prohibition: they start there and every step clips them back to it), read
   from the norm file (``reward_structure``) -- information the baselines do not get. The
@@ -43,7 +47,7 @@ Cost (no Python loop over states, actions, reward functions or steps in ``train_
   takes Newton steps and the adjoint a direct solve (``planning``'s ``newton``: band LUs,
   the state space being a small grid), since the sweeps alone contract only by ~gamma
   (at 10 guests ~3x faster than ~200 accelerated sweeps per iteration).
-* ``batch_size`` (default None: the full batch): draw that many demonstration steps per
+* ``batch_size`` (``auto``, see above; None: the full batch): draw that many demonstration steps per
   iteration, uniformly with replacement from the learner's generator, where the merged rows
   outnumber it. The batch likelihood costs O(B (K + F)) instead of O(U (K + F)) with U the
   rows, which grow with N as episodes get longer (party: 1,880 rows at 5 guests, 30,038 at

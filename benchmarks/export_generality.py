@@ -1,0 +1,75 @@
+"""``export-norms`` on every kind of scenario: the ward, the party, the marathon and generated ones.
+
+Each case: 200 expert demonstrations (seed 0), CNIRL with its default settings for ``--iterations``, the export
+(``--episodes`` held-out episodes of the learned policy), ``validate --scenario`` of the exported file, then the
+learned policy and the exported norms' expert on ``--compare`` held-out episodes (``compare_exported``). Writes
+``--out`` (JSON: per case every metric of both, the largest gap, the exported norms' ids).
+
+    nice -n 10 python benchmarks/export_generality.py --out benchmarks/results/export_generality.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CASES = ("hospital_ward:3", "cocktail_party:2", "marathon:1", "generated:100", "generated:101", "generated:102",
+         "generated:103", "generated:104")
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+
+    from normsim.demos import save_demonstrations
+    from normsim.evaluation.rollout import rollout
+    from normsim.export import compare_exported, export_norms
+    from normsim.testing import random_scenario
+    from normsim.training import TrainConfig, train
+    from normsim.validate import validate
+    from normsim.worlds import make_world
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cases", nargs="*", default=list(CASES), help="NAME:OBJECTS or generated:SEED")
+    p.add_argument("--demos", type=int, default=200)
+    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--compare", type=int, default=200)
+    p.add_argument("--out", default="benchmarks/results/export_generality.json")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    folder = Path(tempfile.mkdtemp(prefix="export-generality-"))
+    rows = []
+    for case in args.cases:
+        name, value = case.rsplit(":", 1)
+        work = folder / case.replace(":", "_")
+        if name == "generated":
+            g = random_scenario(int(value), work / "scenario", max_width=10, max_height=8)
+            scenario, world = str(g.scenario_path), g.world()
+        else:
+            scenario, world = name, make_world(name, objects=int(value))
+        start = time.perf_counter()
+        demos = rollout(world, episodes=args.demos, seed=0, record=True).demos
+        save_demonstrations(demos, work / "demos.npz")
+        train(world, demos, work / "model", TrainConfig(iterations=args.iterations, pictures=False, progress=False))
+        exported = export_norms(work / "model", world, work / "learned.yaml", episodes=args.episodes)
+        found = validate([str(exported.path)], scenario=str(world.scenario.source_path))
+        rates = compare_exported(world, work / "model", exported.path, args.compare)
+        gaps = {k: abs(rates["exported"][k] - rates["learned"][k]) for k in rates["learned"]
+                if not (math.isnan(rates["learned"][k]) or math.isnan(rates["exported"][k]))}
+        rows.append({"case": case, "validates": not found.problems, "problems": found.problems[:3],
+                     "norms": [n["id"] for n in exported.norms], "learned": rates["learned"], "exported": rates["exported"],
+                     "largest_gap": max(gaps.values()) if gaps else None, "seconds": time.perf_counter() - start})
+        print(json.dumps(rows[-1]), flush=True)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    command = " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
+    out.write_text(json.dumps({"command": command, "settings": vars(args), "rows": rows}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,45 @@
+"""``export-norms`` on scenarios whose norms bind to several kinds and to none (the ward: patients, the fire
+exit and the global pharmacy; generated rooms): the file validates as that scenario's norms, keeps each norm's
+kind (or none), and its expert behaves like the learned policy (within 0.05 on every declared metric)."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import yaml
+
+from normsim.evaluation.rollout import rollout
+from normsim.export import compare_exported, export_norms
+from normsim.testing import random_scenario
+from normsim.training import TrainConfig, train
+from normsim.validate import validate
+from normsim.worlds import make_world
+
+
+def export_and_compare(world, scenario_path: str, folder, iterations: int = 200, compare: int = 100) -> dict:
+    demos = rollout(world, episodes=150, seed=0, record=True).demos
+    train(world, demos, folder / "model", TrainConfig(iterations=iterations, pictures=False, progress=False))
+    result = export_norms(folder / "model", world, folder / "learned.yaml", episodes=60)
+    found = validate([str(result.path)], scenario=scenario_path)
+    assert found.problems == [], found.problems
+    rates = compare_exported(world, folder / "model", result.path, compare)
+    for name in world.scenario.metrics:
+        learned, exported = rates["learned"][name], rates["exported"][name]
+        if not (math.isnan(learned) and math.isnan(exported)):
+            assert abs(learned - exported) <= 0.05, (name, rates)
+    return yaml.safe_load(result.path.read_text())
+
+
+def test_the_ward_exports(tmp_path):
+    world = make_world("hospital_ward", objects=3)
+    norms = export_and_compare(world, str(world.scenario.source_path), tmp_path)
+    kinds = {n.get("for_each") for n in norms["norms"]}
+    assert kinds == {"patient", "fire_exit", None}, kinds  # every kind the file binds to, and the global norm
+    assert any(n["id"] == "stay_out_of_pharmacy" and n["modality"] == "prohibition" for n in norms["norms"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", (100, 101, 102))
+def test_generated_scenarios_export(seed, tmp_path):
+    generated = random_scenario(seed, tmp_path / "scenario", max_width=10, max_height=8)
+    export_and_compare(generated.world(), str(generated.scenario_path), tmp_path)
