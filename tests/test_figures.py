@@ -37,6 +37,10 @@ def test_fig5_quick(tmp_path):
     for scenario in SCENARIOS:
         assert numbers[scenario]["setting"]["objects"] == 1
         check_curves(numbers[scenario], ("cnirl", "mlirl", "maxent", "birl"))
+        birl = numbers[scenario]["over_seeds"]["birl"]  # BIRL's rows over seeds 0, 1, 2 with their range
+        assert birl["seeds"] == [0, 1, 2] and set(birl["last"]) == {"0", "1", "2"}
+        low, high = birl["range"]["help_rate"]
+        assert low <= numbers[scenario]["curves"]["birl"]["help_rate"][-1] <= high
     # One guest is easy for everyone (the paper's sanity check): all four end up helping;
     # CNIRL, the method under test, also leaves the guest alone when it does not want
     # (20 held-out episodes: one failure is 0.05).
