@@ -11,12 +11,13 @@ side by side in this one process, stepped in turn so that a shared machine slows
 * ``baseline`` (with ``--baseline REF``): CNIRL with its defaults as the git commit REF has it,
   timed on the same demonstrations in a process of its own over a ``git worktree`` of REF (no
   frozen copy of old code is kept here), right after this code's learners at the same size;
-* ``full_batch``: ``normsim.learners.cnirl.CNIRL()`` with its defaults, the same settings on
-  today's code (the speed-up of the iteration itself);
+* ``full_batch``: ``normsim.learners.cnirl.CNIRL(batch_size=None, activation="joint", structured=False)``,
+  the defaults before ``auto``, on today's code (the speed-up of the iteration itself);
 * ``minibatch``: ``normsim.learners.cnirl.CNIRL(batch_size=B)``: B demonstration steps drawn
   per iteration (the full batch where the merged rows are fewer than B);
 * ``per_entity``: the same with ``activation="per_entity", structured=True`` (the settings
-  README advises for large rooms: one activation network per kind, shared by its entities).
+  README advises for large rooms: one activation network per kind, shared by its entities);
+* ``default``: ``CNIRL()``, its ``auto`` settings chosen by the world's shape (docs/generality.md).
 
 Reported per learner: the median seconds of ``train_step`` after ``--warmup`` steps, the
 demonstration rows (merged (state, context) pairs; per iteration B for minibatches), and the
@@ -59,7 +60,7 @@ from normsim.learners.cnirl import CNIRL
 from normsim.worlds import make_world
 
 RESULTS = ROOT / "benchmarks" / "results"
-LEARNERS = ("baseline", "full_batch", "minibatch", "per_entity")
+LEARNERS = ("baseline", "full_batch", "minibatch", "per_entity", "default")
 
 
 # Run in the baseline checkout's own interpreter state: only the public API every version has.
@@ -138,10 +139,12 @@ class Split:
 def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split, baseline: Path | None) -> list[dict]:
     world = make_world(scenario, objects=objects)
     demos, demos_path = demonstrations(scenario, objects, args.demos, args.demos_dir)
-    learners = {"full_batch": CNIRL(world.problem(), seed=0),
-                "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size),
+    learners = {"full_batch": CNIRL(world.problem(), seed=0, batch_size=None, activation="joint", structured=False),
+                "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="joint",
+                                   structured=False),
                 "per_entity": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="per_entity",
-                                    structured=True)}
+                                    structured=True),
+                "default": CNIRL(world.problem(), seed=0)}  # the ``auto`` settings, by the world's shape
     for learner in learners.values():
         learner.setup(demos)
         split.watch(learner)
@@ -216,8 +219,8 @@ def plot(rows: list[dict], path: Path, batch_size: int) -> None:
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4.2), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios):
         labels = {"baseline": "CNIRL at --baseline REF", "full_batch": "full batch", "minibatch": f"batch_size={batch_size}",
-                  "per_entity": f"batch_size={batch_size}, per_entity"}
-        for learner, style in zip(LEARNERS, ("o--", "x-", "s-", "^-")):
+                  "per_entity": f"batch_size={batch_size}, per_entity", "default": "default (auto)"}
+        for learner, style in zip(LEARNERS, ("o--", "x-", "s-", "^-", "D-")):
             pts = sorted((r["objects"], r["seconds_per_iteration"]) for r in rows
                          if r["scenario"] == scenario and r["learner"] == learner)
             if pts:

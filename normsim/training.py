@@ -114,8 +114,7 @@ def evaluate_policy(world: World, policy: Any, episodes: int, seed: int, progres
     expert = expert_rates(world, episodes, eval_seed)
     return {
         **{k: v for k, v in learned.metrics.items()},
-        "expert_help_rate": expert["help_rate"],
-        "expert_avoid_failure_rate": expert["avoid_failure_rate"],
+        **{f"expert_{k}": expert[k] for k in learned.metrics},  # every declared metric, the expert's beside it
         "episodes": episodes,
         "norms": learned.norms,
         "expert_norms": expert["norms"],
@@ -301,6 +300,8 @@ def _hyperparameter_problem(key: str, value: Any, default: Any) -> str | None:
             return f"must be >= 0, got {x}"
         return None
 
+    if default == "auto":  # a setting chosen by the world's shape, or given: the learner checks which values it takes
+        return None
     if isinstance(default, bool):
         return None if isinstance(value, bool) else f"must be true or false, got {str(value)[:40]!r}"
     if isinstance(default, (int, float)):
@@ -390,8 +391,7 @@ def _loop(world: World, learner: Learner, config: TrainConfig, checkpoint: Path,
                        "seconds": time.perf_counter() - start}
                 if config.eval_every and learner.iteration % config.eval_every == 0:
                     rates = evaluate_policy(world, policy, config.eval_episodes, config.seed)
-                    row.update({k: rates[k] for k in ("help_rate", "avoid_failure_rate", "expert_help_rate",
-                                                      "expert_avoid_failure_rate")})
+                    row.update({k: rates[k] for k in (*world.scenario.metrics, *(f"expert_{m}" for m in world.scenario.metrics))})
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 good, good_iteration = clone_tree(state), learner.iteration  # complete: its row is written
@@ -613,12 +613,16 @@ def save_pictures(world: World, learner: Learner, demos: Demonstrations, out: Pa
     """Reward maps of every reward function, the activation along one episode, the training curve."""
     from normsim.viz import plot_activation, plot_reward_maps, plot_training_curve
 
+    from normsim.readout import reward_labels
+
     grid, names = world.scenario.grid, [r.name for r in world.rewards]
     saved = []
     try:
-        maps = learner.rewards().reshape(len(names), grid.height, grid.width).transpose(0, 2, 1)
-        plot_reward_maps(maps, names, out / "reward_maps.png", goal_cells=world.scenario.domain.goal,
-                         entity_cells=[tuple(c) for c in world.fixed_cells.tolist()])
+        rewards = learner.rewards()
+        maps = rewards.reshape(len(names), grid.height, grid.width).transpose(0, 2, 1)
+        # each panel named by the norm target its function pays, not by its slot (slots are interchangeable)
+        plot_reward_maps(maps, reward_labels(world, rewards), out / "reward_maps.png", goal_cells=world.scenario.domain.goal,
+                         entity_cells={k.name: k.cells.tolist() for k in world.kinds.values() if not k.spec.moves})
         saved.append(out / "reward_maps.png")
     except NotImplementedError:
         pass

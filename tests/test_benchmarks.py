@@ -98,8 +98,8 @@ def test_scale_benchmark_times_a_baseline_checkout_beside_todays_learners(monkey
                "--iterations", "2", "--warmup", "1", "--rounds", "2", "--baseline", "HEAD", "--out", str(out)) == 0
     result = json.loads(out.read_text())
     rows = {row["learner"]: row for row in result["rows"]}
-    assert set(rows) == {"baseline", "full_batch", "minibatch", "per_entity"} and len(result["rows"]) == 4
-    assert all(rows[name]["planning_seconds"] > 0 for name in ("full_batch", "minibatch", "per_entity"))
+    assert set(rows) == {"baseline", "full_batch", "minibatch", "per_entity", "default"} and len(result["rows"]) == 5
+    assert all(rows[name]["planning_seconds"] > 0 for name in ("full_batch", "minibatch", "per_entity", "default"))
     for row in rows.values():  # one row per learner and size: the median over the rounds
         assert len(row["rounds_seconds"]) == 2 and min(row["rounds_seconds"]) <= row["seconds_per_iteration"]
     assert "1" in result["ratios"]["cocktail_party/speedup(baseline/full_batch)"]
