@@ -27,6 +27,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 HELP_RATIO, AVOID_MARGIN = 0.9, 0.05
+SHAPING = True  # --shaping
 
 
 def parse() -> argparse.Namespace:
@@ -39,6 +40,8 @@ def parse() -> argparse.Namespace:
     p.add_argument("--iterations", type=int, default=300, help="CNIRL iterations")
     p.add_argument("--episodes", type=int, default=200, help="held-out episodes judged by ComplianceWrapper")
     p.add_argument("--seed", type=int, default=0, help="demonstrations, CNIRL and the deep-RL run")
+    p.add_argument("--shaping", choices=["on", "off"], default="on",
+                   help="add the learned model's own value as a potential (LearnedReward(shaping=True))")
     p.add_argument("--eval-seed", type=int, default=1, help="the held-out episodes' seed stream")
     p.add_argument("--out", default="runs/deep_rl", help="folder for the CNIRL model and the deep-RL policy")
     p.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "deep_rl.json"),
@@ -63,7 +66,7 @@ def make_training_env(world, model: Path):
 
     from normsim.gym import LearnedReward, RobotEnv
 
-    env = RescaleObservation(LearnedReward(RobotEnv(world), model), -1.0, 1.0)
+    env = RescaleObservation(LearnedReward(RobotEnv(world), model, shaping=SHAPING), -1.0, 1.0)
     env.model_folder = model
     return env
 
@@ -125,7 +128,9 @@ def judge(world, robot, episodes: int, seed: int) -> dict[str, float]:
 
 
 def main() -> int:
+    global SHAPING
     args = parse()
+    SHAPING = args.shaping == "on"
     os.environ.setdefault("NORMSIM_THREADS", "1")
     import torch
 
@@ -156,6 +161,7 @@ def main() -> int:
           f"avoid failure <= expert + {AVOID_MARGIN} ({'met' if passed['avoid_failure'] else 'NOT met'})")
     row = {"command": "python examples/deep_rl.py " + " ".join(sys.argv[1:]), "scenario": args.scenario,
            "objects": args.objects, "algo": args.algo, "timesteps": args.timesteps, "seed": args.seed,
+           "shaping": args.shaping,
            "demos": args.demos, "cnirl_iterations": args.iterations, "episodes": args.episodes,
            "eval_seed": args.eval_seed, "deep_rl": deep, "expert": expert_rates, "passed": passed,
            "train_seconds": round(seconds, 1), "machine": f"{platform.machine()}, {os.cpu_count()} cores",

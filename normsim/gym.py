@@ -111,9 +111,14 @@ class LearnedReward(gymnasium.Wrapper):
     the activation that follows the serving, and an RL agent then learned to skip the guests
     (party, 5 guests: help 0.011 against the expert's 0.985). ``info["learned_reward"]`` holds the
     step's reward too; the domain's stays in ``info["domain_reward"]``.
+
+    ``shaping=True`` adds the potential-based term ``gamma Phi(s', c') - Phi(s, c)`` (Ng, Harada &
+    Russell 1999: it leaves the optimal policies as they are), with ``Phi(s, c) = max_a Qbar(s, a | c)``
+    the learned model's own value (0 once the episode has terminated). It turns the learned reward,
+    paid only at the cells the norms name, into a signal at every step, all of it from the model.
     """
 
-    def __init__(self, env: gymnasium.Env, model: str | Path | Any) -> None:
+    def __init__(self, env: gymnasium.Env, model: str | Path | Any, shaping: bool = False) -> None:
         super().__init__(env)
         inner = env.unwrapped
         if not isinstance(inner, RobotEnv):
@@ -130,6 +135,14 @@ class LearnedReward(gymnasium.Wrapper):
             raise TypeError(f"{type(model).__name__} has no per-function rewards and activations to mix") from None
         self._cache: dict[bytes, np.ndarray] = {}
         self._acting: tuple[int, np.ndarray] | None = None
+        self.shaping = bool(shaping)
+        if self.shaping:
+            q_values = getattr(model, "_current_q", None)
+            if q_values is None:
+                raise TypeError(f"{type(model).__name__} has no per-function Q values to shape with")
+            self.q_maps = np.asarray(q_values().detach().double().numpy())  # [K+1, S, A]
+            self.valid = inner.world.mdp.valid
+            self._potentials: dict[bytes, np.ndarray] = {}
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
@@ -140,6 +153,9 @@ class LearnedReward(gymnasium.Wrapper):
         state, context = self._acting
         observation, _, terminated, truncated, info = self.env.step(action)
         reward = self.learned_reward(state, context, info["state"])
+        if self.shaping:
+            after = 0.0 if terminated else self.potential(info["state"], info["context"])
+            reward += self.env.unwrapped.world.scenario.gamma * after - self.potential(state, context)
         info["learned_reward"] = reward
         self._acting = (info["state"], info["context"])
         return observation, reward, terminated, truncated, info
@@ -147,6 +163,17 @@ class LearnedReward(gymnasium.Wrapper):
     def learned_reward(self, state: int, context: np.ndarray, reached: int) -> float:
         """``sum_k alpha_k(state, context) R_k(reached)``."""
         return float(self.activations_on(context)[state] @ self.reward_maps[:, reached])
+
+    def potential(self, state: int, context: np.ndarray) -> float:
+        """``Phi(s, c) = max_a sum_k alpha_k(s, c) Q_k(s, a)`` over the valid actions (per context, remembered)."""
+        key = np.asarray(context, np.float32).tobytes()
+        phi = self._potentials.get(key)
+        if phi is None:
+            mixed = np.einsum("sk,ksa->sa", self.activations_on(context), self.q_maps)
+            phi = np.where(self.valid, mixed, -np.inf).max(1)
+            if len(self._potentials) < _CACHE_LIMIT:
+                self._potentials[key] = phi
+        return float(phi[state])
 
     def activations_on(self, context: np.ndarray) -> np.ndarray:
         """``[S, K+1]``: the activation of every cell on ``context``, one batched forward pass per context

@@ -105,3 +105,26 @@ def test_learned_reward_loads_a_model_folder(tmp_path):
     alpha = learner.activations(np.array([state]), context[None])[0]
     assert reward == pytest.approx(float(alpha @ learner.rewards()[:, info["state"]]))
     assert np.isfinite(reward)
+
+
+def test_shaping_adds_the_models_own_value_as_a_potential():
+    import torch
+
+    inner = RobotEnv("cocktail_party", objects=2)
+    fake = _Learned(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.context_size)
+    q_maps = np.random.default_rng(0).normal(size=(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.mdp.n_actions))
+    fake._current_q = lambda: torch.as_tensor(q_maps)
+    plain, shaped = LearnedReward(RobotEnv(inner.world), fake), LearnedReward(inner, fake, shaping=True)
+    gamma, valid = inner.world.scenario.gamma, inner.world.mdp.valid
+
+    def phi(state, context):
+        alpha = fake.activations(np.arange(len(valid)), np.broadcast_to(context, (len(valid), len(context))))
+        return np.where(valid, np.einsum("sk,ksa->sa", alpha, q_maps), -np.inf).max(1)[state]
+
+    _, info = shaped.reset(seed=4)
+    plain.reset(seed=4)
+    for action in [0, 2, 2, 0, 4]:
+        state, context = info["state"], info["context"]
+        _, reward, terminated, _, info = shaped.step(action)
+        _, base, *_ = plain.step(action)
+        assert reward == pytest.approx(base + gamma * phi(info["state"], info["context"]) - phi(state, context))
