@@ -41,10 +41,14 @@ def __getattr__(name: str):
         import normsim.learners as learners
 
         return getattr(learners, name)
-    if name in {"NormExpert", "NormMonitor"}:
-        import normsim.expert as expert
+    if name == "NormExpert":
+        from normsim.expert import NormExpert
 
-        return getattr(expert, name)
+        return NormExpert
+    if name == "NormMonitor":
+        from normsim.evaluation.judging import NormMonitor
+
+        return NormMonitor
     raise AttributeError(f"module 'normsim' has no attribute {name!r}")
 
 

@@ -57,7 +57,7 @@ import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
 from normsim.evaluation.rollout import episode_seed
-from normsim.expert import NormMonitor
+from normsim.evaluation.judging import NormMonitor, judged_step
 from normsim.worlds import ROBOT, NormEnv, World, make_world, scripted_policy
 
 
@@ -78,15 +78,8 @@ class ComplianceWrapper(BaseParallelWrapper):
         return observations, infos
 
     def step(self, actions: dict[str, Any]):
-        inner: NormEnv = self.env.unwrapped
-        active = self.monitor.observe(inner).copy()  # on the state and context the robot acts on
-        events = list(self.monitor.events)
-        observations, rewards, terminations, truncations, infos = self.env.step(actions)
-        self.monitor.events = []
-        self.monitor.judge(inner.state_index, inner)
-        if not inner.agents:  # the episode ended on this step
-            self.monitor.finish()
-        events += self.monitor.events
+        (active,), (observations, rewards, terminations, truncations, infos) = judged_step(self.env, actions, [self.monitor])
+        events = self.monitor.events
         instances = self.judge_world.instances
         infos.setdefault(ROBOT, {})["norms"] = {
             "events": [{"event": what, "norm": norm, "entity": entity} for what, norm, entity in events],

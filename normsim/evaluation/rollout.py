@@ -8,7 +8,8 @@ import numpy as np
 
 from normsim.core.demonstrations import Demonstrations
 from normsim.evaluation.metrics import judge, score
-from normsim.expert import NormExpert, NormMonitor
+from normsim.evaluation.judging import NormMonitor, judged_step
+from normsim.expert import NormExpert
 from normsim.progress import progress as progress_bar
 from normsim.worlds import ROBOT, NormEnv, World, make_env, scripted_policy
 
@@ -106,21 +107,15 @@ def rollout(
         while env.agents:
             if e < render_episodes:
                 frames.append(env.render())
-            for m in monitors:
-                m.observe(env)
             actions = {agent: policies[agent].act(observations[agent]) for agent in env.agents}
             if record:
                 steps["states"].append(env.state_index)
                 steps["contexts"].append(observations[ROBOT]["observation"][2:])
                 steps["actions"].append(actions[ROBOT])
-            observations, *_ = env.step(actions)
-            for m in monitors:
-                m.judge(env.state_index, env)
+            _, (observations, *_) = judged_step(env, actions, monitors)
             length += 1
         if e < render_episodes:
             frames.append(env.render())
-        for m in monitors:
-            m.finish()
         outcomes.append(judging.episode_counts())
         lengths.append(length)
         bar.update(1)

@@ -17,7 +17,8 @@ from normsim.demos import Demonstrations
 from normsim.errors import NormsimError
 from normsim.evaluation.metrics import describe, judge, score
 from normsim.evaluation.rollout import episode_seed
-from normsim.expert import NormMonitor, norm_weights
+from normsim.evaluation.judging import NormMonitor
+from normsim.expert import norm_weights
 from normsim.ontology.scenarios import ROBOT_MOVES
 from normsim.recording.store import EpisodeStore
 from normsim.worlds import ROBOT, make_env, scripted_policy
