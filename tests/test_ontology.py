@@ -136,10 +136,12 @@ def test_shipped_files_validate(capsys, monkeypatch):
     assert (code, err) == (0, "")
     assert out.splitlines() == [
         "norms/cocktail_party.yaml: 2 norms (serve_guest obligation, do_not_disturb prohibition)",
+        "norms/concourse.yaml: 2 norms (serve_kiosk obligation, give_way prohibition)",
         "norms/hospital_ward.yaml: 4 norms (answer_call obligation, let_sleep prohibition, keep_exit_clear prohibition, "
         "stay_out_of_pharmacy prohibition)",
         "norms/marathon.yaml: 2 norms (supply_runner obligation, do_not_interrupt prohibition)",
         "scenarios/cocktail_party.yaml: scenario cocktail_party, 2 guests, 5 reward functions",
+        "scenarios/concourse.yaml: scenario concourse, 2 commuters, 2 kiosks, 5 reward functions",
         "scenarios/hospital_ward.yaml: scenario hospital_ward, 3 patients, 1 fire_exit, 9 reward functions",
         "scenarios/marathon.yaml: scenario marathon, 5 supply_locations, 1 runner, 11 reward functions",
     ]
