@@ -100,7 +100,7 @@ class NormExpert:
     def __init__(self, world: World, beta: float | None = None):
         self.world = world
         self.beta = world.scenario.expert_beta if beta is None else beta
-        self.q = expert_q(world)  # [K + 1, S, A]
+        self.q = expert_q(world)  # [K + 1 + L, S, A]: the domain, each instance, each lifted prohibition
         self.monitor = NormMonitor(world)
         self._last_places: np.ndarray | None = None
 

@@ -12,6 +12,8 @@ expression of the file is evaluated once per step for all entities of a kind
 """
 from __future__ import annotations
 
+import weakref
+
 from typing import Any, Callable, ClassVar
 
 import numpy as np
@@ -65,7 +67,9 @@ class NormEnv(ParallelEnv):
         self._expression = world.scenario.expression  # the compiled expressions of the file, by their place in it
         self._rules = {k.name: _compiled_rules(k, self._stepping(k.name)) for k in self.kinds.values()}
         self._policies = {k.name: _compiled_policy(k, self._stepping(k.name)) for k in self.kinds.values()}
-        self._switch_expressions: dict[int, list] = {}  # per norm world: its switches, tabulated
+        # Per norm world (this env's, or another norm file's being audited): its switches, tabulated; keyed by the
+        # world itself, held weakly, so a world that is gone can neither be kept alive nor be mistaken for a new one.
+        self._switch_expressions: weakref.WeakKeyDictionary[World, list] = weakref.WeakKeyDictionary()
         self._agent_kinds = [k for k in self.kinds.values() if k.spec.agent]
         self._action_names = {k.name: np.asarray(k.spec.actions) for k in self._agent_kinds}
         self._action_counts = {k.name: len(k.spec.actions) for k in self._agent_kinds}
@@ -82,7 +86,10 @@ class NormEnv(ParallelEnv):
         self.actions_taken: dict[str, np.ndarray] = {}
         self._scripted: dict[str, np.ndarray] = {}
         self._scopes: dict[str | None, dict[str, Any]] = {}
-        self._switches: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._switches: weakref.WeakKeyDictionary[World, list[tuple[np.ndarray, np.ndarray]]] = weakref.WeakKeyDictionary()
+        # The robot policy's weights over the expert's reward rows, for the pictures; whoever acts for the robot
+        # (the expert, a person's session) may set it each step; None draws the domain reward.
+        self.reward_weights: np.ndarray | None = None
 
     # --- PettingZoo API -----------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Space:
@@ -286,7 +293,7 @@ class NormEnv(ParallelEnv):
         only a single entity (scalars) or a kind whose scope carries ``distance`` is rebuilt.
         """
         self._scripted = {}
-        self._switches = {}
+        self._switches = weakref.WeakKeyDictionary()
         if kind is None or self.kinds[kind].spec.single:
             self._scopes = {}
         elif kind in self._with_distance:
@@ -299,18 +306,18 @@ class NormEnv(ParallelEnv):
         Evaluated once per step for all entities of the norm's kind, and shared by every monitor.
         """
         world = self.world if world is None else world
-        if id(world) not in self._switches:
-            if id(world) not in self._switch_expressions:  # tables from this env's world: its scopes are evaluated
-                self._switch_expressions[id(world)] = [(block, kind, self.world.tabulated(on, kind), self.world.tabulated(off, kind))
+        if world not in self._switches:
+            if world not in self._switch_expressions:  # tables from this env's world: its scopes are evaluated
+                self._switch_expressions[world] = [(block, kind, self.world.tabulated(on, kind), self.world.tabulated(off, kind))
                                                        for block, kind, on, off in world.norm_switches]
             switches = []
-            for block, kind, activation, deactivation in self._switch_expressions[id(world)]:
+            for block, kind, activation, deactivation in self._switch_expressions[world]:
                 scope, rows = self.scope(kind), block.stop - block.start
                 on = np.asarray(activation(scope, rows=rows), bool).reshape(rows)
                 off = np.asarray(deactivation(scope, rows=rows), bool).reshape(rows)
                 switches.append((on, off))
-            self._switches[id(world)] = switches
-        return self._switches[id(world)]
+            self._switches[world] = switches
+        return self._switches[world]
 
     def scope(self, kind: str | None) -> dict[str, Any]:
         """The names every expression sees now, with ``self`` bound to all entities of ``kind`` (arrays of [n])."""
@@ -376,7 +383,7 @@ class NormEnv(ParallelEnv):
 
     def active_reward_map(self) -> np.ndarray | None:
         """[width, height] reward of the robot's current mixture, if an expert is attached."""
-        weights = getattr(self, "reward_weights", None)
+        weights = self.reward_weights
         table = self.world.expert_reward_table  # the expert's rows, lifted prohibitions included
         if self.world.places.moving and self.status:  # the rows that follow people, where they are in this frame
             table = self.world.places.expert_table(self.world.places.now(self))
