@@ -271,18 +271,10 @@ _NON_NEGATIVE = ("l2", "anderson", "pseudo_count")
 
 
 def _defaults(cls: type) -> dict[str, Any]:
-    """Every keyword of the learner's constructors (its own and its bases') with its default."""
-    import inspect
+    """Every setting of the learner (its constructors' keywords) with its default."""
+    from normsim.learners.settings import learner_settings
 
-    found: dict[str, Any] = {}
-    for klass in cls.__mro__:
-        init = klass.__dict__.get("__init__")
-        if init is None:
-            continue
-        for parameter in inspect.signature(init).parameters.values():
-            if parameter.default is not inspect.Parameter.empty:
-                found.setdefault(parameter.name, parameter.default)
-    return found
+    return {setting.name: setting.default for setting in learner_settings(cls)}
 
 
 def _hyperparameter_problem(key: str, value: Any, default: Any) -> str | None:

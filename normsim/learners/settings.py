@@ -72,8 +72,7 @@ def settings_table(cls: type) -> list[str]:
         return [f"{cls.name}: no settings"]
     widths = [max(len(row[i]) for row in rows + [("setting", "type", "default", "")]) for i in range(3)]
     head = ("setting", "type", "default", "meaning")
-    lines = [f"{cls.name}: {cls.description}", "  ".join(h.ljust(w) for h, w in zip(head, widths)) + "  meaning"]
-    lines[1] = "  ".join(h.ljust(w) for h, w in zip(head[:3], widths)) + "  " + head[3]
+    lines = [f"{cls.name}: {cls.description}", "  ".join(h.ljust(w) for h, w in zip(head[:3], widths)) + "  " + head[3]]
     lines += ["  ".join(v.ljust(w) for v, w in zip(row[:3], widths)) + "  " + row[3] for row in rows]
     lines.append(f"set with --hp NAME=VALUE (a YAML value), e.g. --hp {rows[0][0]}={rows[0][2]}")
     return lines
