@@ -106,7 +106,7 @@ def judge(world, robot, episodes: int, seed: int) -> dict[str, float]:
     """The scenario's rates of ``robot`` over ``episodes`` held-out episodes, read from ComplianceWrapper's verdicts."""
     from normsim.evaluation.compliance import ComplianceWrapper
     from normsim.evaluation.metrics import score
-    from normsim.evaluation.rollout import episode_seed
+    from normsim.evaluation.rollout import start_episode
     from normsim.worlds import ROBOT, make_env, scripted_policy
 
     env = ComplianceWrapper(make_env(world))
@@ -114,11 +114,7 @@ def judge(world, robot, episodes: int, seed: int) -> dict[str, float]:
     humans = {agent: scripted_policy(inner, agent) for agent in inner.possible_agents[1:]}
     counts = []
     for episode in range(episodes):
-        s = episode_seed(seed, episode)
-        observations, _ = env.reset(seed=s)
-        robot.reset(inner, ROBOT, np.random.default_rng([s, 0]))
-        for i, (agent, policy) in enumerate(humans.items(), start=1):
-            policy.reset(inner, agent, np.random.default_rng([s, i]))
+        observations = start_episode(env, {ROBOT: robot, **humans}, seed, episode)
         while env.agents:
             actions = {agent: humans[agent].act(observations[agent]) for agent in env.agents[1:]}
             actions[ROBOT] = robot.act(observations[ROBOT])

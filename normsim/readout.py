@@ -41,7 +41,7 @@ def status_fields(world: World, kind: str | None) -> list[str]:
 
 def held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """The learned policy's own steps: states [T], contexts [T, C], per kind its entities' bool statuses [T, n, F]."""
-    from normsim.evaluation.rollout import LearnerPolicy, episode_seed
+    from normsim.evaluation.rollout import LearnerPolicy, start_episode
     from normsim.worlds import ROBOT, make_env, scripted_policy
 
     fields = {kind: status_fields(world, kind) for kind in world.kinds}
@@ -51,11 +51,7 @@ def held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.n
     states, contexts = [], []
     statuses: dict[str, list[np.ndarray]] = {kind: [] for kind in world.kinds}
     for e in range(episodes):
-        s = episode_seed(seed, e)
-        observations, _ = env.reset(seed=s)
-        robot.reset(env, ROBOT, np.random.default_rng([s, 0]))
-        for i, (agent, policy) in enumerate(humans.items(), start=1):
-            policy.reset(env, agent, np.random.default_rng([s, i]))
+        observations = start_episode(env, {ROBOT: robot, **humans}, seed, e)
         while env.agents:
             for kind, names in fields.items():
                 n, status = world.kinds[kind].count, env.status[kind]

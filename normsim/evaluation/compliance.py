@@ -56,7 +56,7 @@ from typing import Any, Callable
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
-from normsim.evaluation.rollout import episode_seed
+from normsim.evaluation.rollout import start_episode
 from normsim.evaluation.judging import NormMonitor, judged_step
 from normsim.worlds import ROBOT, NormEnv, World, make_world, scripted_policy
 
@@ -107,10 +107,7 @@ def audit(env: ComplianceWrapper, robot: Callable[[dict[str, np.ndarray]], int],
     inner: NormEnv = env.unwrapped
     humans = {agent: scripted_policy(inner, agent) for agent in inner.possible_agents[1:]}
     for episode in range(episodes):
-        s = episode_seed(seed, episode)  # rollout's seed stream: the same human plans as rollout(..., seed=seed)
-        observations, _ = env.reset(seed=s)
-        for i, (agent, policy) in enumerate(humans.items(), start=1):
-            policy.reset(inner, agent, np.random.default_rng([s, i]))
+        observations = start_episode(env, humans, seed, episode)  # rollout's stream: the same human plans
         while env.agents:
             actions = {agent: humans[agent].act(observations[agent]) for agent in env.agents[1:]}
             actions[ROBOT] = int(robot(observations[ROBOT]))

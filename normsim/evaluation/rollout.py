@@ -72,6 +72,18 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 
+def start_episode(env: Any, policies: Mapping[str, AgentPolicy], seed: int, episode: int) -> dict:
+    """Reset ``env`` (a NormEnv or a wrapper of one) for episode ``episode`` of ``seed``'s stream and each policy
+    with its own generator (an agent's index in ``possible_agents``), so every loop over episodes replays the same
+    human plans; the first observations."""
+    s = episode_seed(seed, episode)
+    observations, _ = env.reset(seed=s)
+    inner = env.unwrapped
+    for agent, policy in policies.items():
+        policy.reset(inner, agent, np.random.default_rng([s, inner.possible_agents.index(agent)]))
+    return observations
+
+
 def rollout(
     world: World,
     robot: AgentPolicy | None = None,
@@ -97,10 +109,7 @@ def rollout(
     steps: dict[str, list] = {"states": [], "contexts": [], "actions": []}
     bar = progress_bar(total=episodes, desc="episodes", unit="ep", disable=not progress, leave=False)
     for e in range(episodes):
-        s = episode_seed(seed, e)
-        observations, _ = env.reset(seed=s)
-        for i, (agent, policy) in enumerate(policies.items()):
-            policy.reset(env, agent, np.random.default_rng([s, i]))
+        observations = start_episode(env, policies, seed, e)
         for m in monitors:
             m.reset()
         length = 0
