@@ -11,6 +11,9 @@ so that both see the same machine load:
   warm-up ones, on those 200 demonstrations;
 * the expert's rates on 50 episodes of seed 1 (``same_rates``: identical in both code bases).
 
+Times are the worker's CPU seconds (``time.process_time``, one thread): on a shared machine, wall time
+swings by 1.5x between two runs of the same code, CPU time by a few percent.
+
 Cases: the concourse at 2 commuters (this tree only: the scenario is new) against the party at 5
 guests, and the party (5 guests) and the ward (3 patients) in both code bases (their figures must
 not move: static worlds take the old path). Writes ``benchmarks/results/moving_speed.json``: every
@@ -35,9 +38,9 @@ from normsim.evaluation.rollout import rollout
 from normsim.learners.cnirl import CNIRL
 world = make_world({scenario!r}, objects={objects})
 rollout(world, episodes=1, seed=99)
-start = time.perf_counter()
+start = time.process_time()
 demos = rollout(world, episodes=200, seed=0, record=True).demos
-step = (time.perf_counter() - start) / demos.n_steps
+step = (time.process_time() - start) / demos.n_steps
 metrics = rollout(world, episodes=50, seed=1).metrics  # the same rates on the same seeds, in both code bases
 learner = CNIRL(world.problem(), seed=0)
 learner.setup(demos)
@@ -45,9 +48,9 @@ for _ in range(5):
     learner.train_step()
 times = []
 for _ in range({iterations}):
-    start = time.perf_counter()
+    start = time.process_time()
     learner.train_step()
-    times.append(time.perf_counter() - start)
+    times.append(time.process_time() - start)
 print(json.dumps({{"demo_step_s": step, "steps": int(demos.n_steps), "cnirl_iteration_s": statistics.median(times), "metrics": metrics}}))
 """
 CASES = {"party": ("cocktail_party", 5), "ward": ("hospital_ward", 3), "concourse": ("concourse", 2)}
@@ -85,7 +88,7 @@ def main() -> None:
     }
     same_rates = {case: all(r["metrics"] == runs[f"{case}_baseline"][0]["metrics"] for r in runs[case] + runs[f"{case}_baseline"])
                   for case in ("party", "ward")}
-    report = {"command": " ".join(["python", "benchmarks/moving_speed.py", *sys.argv[1:]]), "cases": {k: list(v) for k, v in CASES.items()},
+    report = {"command": " ".join(["python", "benchmarks/moving_speed.py", *sys.argv[1:]]), "clock": "process_time, 1 thread", "cases": {k: list(v) for k, v in CASES.items()},
               "runs": runs, "median": median, "ratios": ratios, "same_rates": same_rates}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")

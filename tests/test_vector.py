@@ -350,6 +350,28 @@ def test_overflow_is_an_error() -> None:
         compile_vector("int(1e30)", TYPES)({})
 
 
+EDGES = [-2**63, -2**63 + 1, -2**62 - 1, -2**62, -3, -1, 0, 1, 2, 2**62 - 1, 2**62, 2**63 - 2, 2**63 - 1]
+
+
+@pytest.mark.parametrize("op", ["+", "-", "*"])
+def test_overflow_found_on_every_row_and_nowhere_else(op: str) -> None:
+    """The fast range test in front of the exact one (issue 22's speed) misses no overflow and invents
+    none: every pair of edge values, as array op array, array op scalar and scalar op array."""
+    exact = {"+": lambda a, b: a + b, "-": lambda a, b: a - b, "*": lambda a, b: a * b}[op]
+    run = compile_vector(f"p {op} q", {"p": INT, "q": INT})
+    for x in EDGES:
+        for y in EDGES:
+            for a, b, pairs in ((np.array([x, 0]), np.array([y, 3]), [(x, y), (0, 3)]),
+                                (np.array([x, -1]), y, [(x, y), (-1, y)]),
+                                (x, np.array([y, 5]), [(x, y), (x, 5)])):
+                want = [exact(p, q) for p, q in pairs]
+                if all(-2**63 <= w < 2**63 for w in want):
+                    assert run({"p": a, "q": b}).tolist() == want, (x, op, y)
+                else:
+                    with pytest.raises(ExprEvaluationError, match="overflow"):
+                        run({"p": a, "q": b})
+
+
 # ------------------------------------------------- parts fixed per robot cell, tabulated
 
 CELLS = np.array([(x, y) for x in range(-2, 3) for y in range(-2, 3)], dtype=np.int64)  # the robot's cells

@@ -468,6 +468,32 @@ def _wrapped(op: str, a: np.ndarray, b: np.ndarray, r: np.ndarray) -> np.ndarray
     return ((b != 0) & (r // divisor != a)) | ((a == _INT_MIN) & (b == -1)) | ((b == _INT_MIN) & (a == -1))
 
 
+def _int64(x: Any) -> Any:
+    """An array operand as int64 (a Python int stays one: numpy treats it as an int64 scalar)."""
+    return x if not isinstance(x, np.ndarray) or x.dtype == np.int64 else x.astype(np.int64)
+
+
+def _may_wrap(op: str, a: Any, b: Any) -> bool:
+    """Whether ``a op b`` could leave int64 on some row, from the operands' extremes alone (one or two
+    reductions, where the exact test costs several passes over the rows); True sends it to ``_wrapped``.
+
+    A scalar operand (the common ``n + 1``) needs one extreme of the array: the one it pushes outwards."""
+    if op != "*" and not isinstance(b, np.ndarray):
+        shift = int(b) if op == "+" else -int(b)
+        return int(a.max()) > _INT_MAX - shift if shift > 0 else int(a.min()) < _INT_MIN - shift
+    if op == "+" and not isinstance(a, np.ndarray):
+        return _may_wrap(op, b, a)
+    largest = _magnitude(a), _magnitude(b)
+    return (largest[0] * largest[1] if op == "*" else largest[0] + largest[1]) > _INT_MAX
+
+
+def _magnitude(x: Any) -> int:
+    """The largest |value| of an int operand, exactly (Python ints: -(-2**63) does not wrap)."""
+    if isinstance(x, np.ndarray):
+        return max(int(x.max()), -int(x.min()))
+    return abs(int(x))
+
+
 _EXACT = {"+": operator.add, "-": operator.sub, "*": operator.mul}
 
 
@@ -477,11 +503,12 @@ def _int_arithmetic(op: str, offset: int) -> Callable[[Any, Any], Any]:
 
     def compute(a: Any, b: Any) -> Any:
         if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-            a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
-            with np.errstate(all="ignore"):
-                r = exact(a, b)
-                if _wrapped(op, a, b, r).any():
-                    raise _overflow(op, offset)
+            a, b = _int64(a), _int64(b)
+            r = exact(a, b)  # int64 arrays wrap silently (numpy warns only for scalars)
+            if r.size and _may_wrap(op, a, b):
+                with np.errstate(all="ignore"):
+                    if _wrapped(op, np.asarray(a), np.asarray(b), r).any():
+                        raise _overflow(op, offset)
             return r
         return _checked(exact(_py(a), _py(b)), op, offset)  # Python ints: exact, then range-checked
 

@@ -86,7 +86,8 @@ class NormEnv(ParallelEnv):
         self.actions_taken: dict[str, np.ndarray] = {}
         self._scripted: dict[str, np.ndarray] = {}
         self._scopes: dict[str | None, dict[str, Any]] = {}
-        self._switches: weakref.WeakKeyDictionary[World, list[tuple[np.ndarray, np.ndarray]]] = weakref.WeakKeyDictionary()
+        # This step's switches per world: id -> (world, switches); the world held, so its id cannot be reused meanwhile.
+        self._switches: dict[int, tuple[World, list[tuple[np.ndarray, np.ndarray]]]] = {}
         # The robot policy's weights over the expert's reward rows, for the pictures; whoever acts for the robot
         # (the expert, a person's session) may set it each step; None draws the domain reward.
         self.reward_weights: np.ndarray | None = None
@@ -293,7 +294,7 @@ class NormEnv(ParallelEnv):
         only a single entity (scalars) or a kind whose scope carries ``distance`` is rebuilt.
         """
         self._scripted = {}
-        self._switches = weakref.WeakKeyDictionary()
+        self._switches = {}
         if kind is None or self.kinds[kind].spec.single:
             self._scopes = {}
         elif kind in self._with_distance:
@@ -306,18 +307,22 @@ class NormEnv(ParallelEnv):
         Evaluated once per step for all entities of the norm's kind, and shared by every monitor.
         """
         world = self.world if world is None else world
-        if world not in self._switches:
-            if world not in self._switch_expressions:  # tables from this env's world: its scopes are evaluated
-                self._switch_expressions[world] = [(block, kind, self.world.tabulated(on, kind), self.world.tabulated(off, kind))
-                                                       for block, kind, on, off in world.norm_switches]
-            switches = []
-            for block, kind, activation, deactivation in self._switch_expressions[world]:
-                scope, rows = self.scope(kind), block.stop - block.start
-                on = np.asarray(activation(scope, rows=rows), bool).reshape(rows)
-                off = np.asarray(deactivation(scope, rows=rows), bool).reshape(rows)
-                switches.append((on, off))
-            self._switches[world] = switches
-        return self._switches[world]
+        cached = self._switches.get(id(world))
+        if cached is not None:
+            return cached[1]
+        expressions = self._switch_expressions.get(world)
+        if expressions is None:  # tables from this env's world: its scopes are evaluated
+            expressions = self._switch_expressions[world] = [
+                (block, kind, self.world.tabulated(on, kind), self.world.tabulated(off, kind))
+                for block, kind, on, off in world.norm_switches]
+        switches = []
+        for block, kind, activation, deactivation in expressions:
+            scope, rows = self.scope(kind), block.stop - block.start
+            on = np.asarray(activation(scope, rows=rows), bool).reshape(rows)
+            off = np.asarray(deactivation(scope, rows=rows), bool).reshape(rows)
+            switches.append((on, off))
+        self._switches[id(world)] = (world, switches)
+        return switches
 
     def scope(self, kind: str | None) -> dict[str, Any]:
         """The names every expression sees now, with ``self`` bound to all entities of ``kind`` (arrays of [n])."""
@@ -451,7 +456,7 @@ def _probability(probability: CompiledExpression | float, scope: dict[str, Any],
         return probability
     value = probability(scope, rows=rows)
     bad = ~((value >= 0.0) & (value <= 1.0))  # NaN too
-    if np.any(bad):
+    if bad.any():
         raise probability.error(f"gives {np.asarray(value).reshape(-1)[np.flatnonzero(bad)[0]]}: a probability must lie in [0, 1]")
     return value
 
