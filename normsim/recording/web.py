@@ -76,6 +76,8 @@ class Conflict(PlayError):
 
 def _handler(game: Game, page: str) -> type[BaseHTTPRequestHandler]:
     class Handler(BaseHTTPRequestHandler):
+        timeout = 10  # seconds a connection may sit silent: a stalled client cannot hold the server's exit
+
         def log_message(self, format: str, *args: Any) -> None:  # (no line per request on the terminal)
             pass
 
@@ -158,7 +160,9 @@ def make_server(session: PlaySession, port: int) -> tuple[ThreadingHTTPServer, G
     except OSError as error:
         raise NormsimError(f"cannot serve on 127.0.0.1:{port}: {error.strerror or error} (pass another --port; 0 picks a free one)",
                            field="--port") from None
-    server.daemon_threads = True
+    # Requests in flight finish before the process exits (server_close joins them): a daemon thread still
+    # drawing a frame while the interpreter shuts down aborts it (SIGABRT, seen under load).
+    server.daemon_threads = False
     return server, game
 
 
