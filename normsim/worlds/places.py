@@ -58,6 +58,7 @@ class Places:
         self.kinds = tuple(kinds)  # the tracked kinds, in declaration order
         self.entities = tuple(e for k in self.kinds for e in range(k.offset, k.offset + k.count))  # global rows [M]
         self._position = {e: m for m, e in enumerate(self.entities)}
+        self.moving = bool(self.entities)  # whether any row follows a moving entity (else the static fast path)
         self._cache: dict[tuple, np.ndarray] = {}
         self._cache_bytes = 0
         self._last_targets: tuple[bytes, np.ndarray] | None = None  # the monitor and the expert ask for one step's twice
@@ -69,11 +70,6 @@ class Places:
         found += [w.scenario.expression("entities", kind, "activation_inputs", name)
                   for name in w.kinds[kind].spec.activation_inputs]
         return found
-
-    @property
-    def moving(self) -> bool:
-        """Whether any row follows a moving entity (else every table is static: the old fast path)."""
-        return bool(self.entities)
 
     def position(self, entity: int | None) -> int | None:
         """The entity's position among the tracked ones (None: it does not move, or is read nowhere)."""
