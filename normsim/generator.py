@@ -24,8 +24,11 @@ What is drawn (every choice from one ``numpy`` generator seeded by ``seed``):
   violated per entity), and a third one when there is a second kind or a zone
   (``hazard_touched_rate``, ``exit_blocked_rate``, ``task_done_rate`` or ``zone_entered_rate``).
 
-Moving kinds (#22: people whose place is status) are not drawn yet: ``_person_kind`` is where
-their ``x``/``y`` status fields and a moving policy would go, behind ``moving=True``.
+With ``moving=True`` a ``walker`` kind is added (after every other draw, so the rest of the room is
+the one ``moving=False`` gives): 1-2 people whose ``x``/``y`` are status, each pacing its row (a step
+along it with a drawn probability, turning at the grid's edges), a prohibition on the cell a walker
+is on *now* (#22: the norm follows the person), a reward feature on it, and, when drawn as the third
+metric, ``walker_bumped_rate``.
 """
 from __future__ import annotations
 
@@ -38,7 +41,8 @@ import numpy as np
 from normsim.ontology.yamlio import dump_yaml
 
 OPTIONAL_KINDS = ("exit", "hazard", "task")
-THIRD_METRIC = {"exit": "exit_blocked_rate", "hazard": "hazard_touched_rate", "task": "task_done_rate"}
+THIRD_METRIC = {"exit": "exit_blocked_rate", "hazard": "hazard_touched_rate", "task": "task_done_rate",
+                "walker": "walker_bumped_rate"}
 
 
 @dataclass
@@ -68,11 +72,9 @@ def random_scenario(seed: int, folder: str | Path, *, max_width: int = 20, max_h
     """Draw scenario ``seed`` and write it under ``folder`` (``scenario.yaml``, ``norms.yaml``).
 
     ``max_width`` (6-20) and ``max_height`` bound the grid; ``objects`` (default 1-3 drawn) is the number
-    of people; ``kinds`` (1-3, default drawn) the number of entity kinds. ``moving=True`` is reserved
-    for moving people (#22) and refused until the engine moves them.
+    of people; ``kinds`` (1-3, default drawn) the number of entity kinds besides walkers; ``moving=True``
+    adds the ``walker`` kind (people who pace a row: their norm follows where they are).
     """
-    if moving:
-        raise NotImplementedError("moving entity kinds are not generated yet (#22 adds x/y status fields; see _person_kind)")
     if not 6 <= max_width <= 20 or not 6 <= max_height <= 20:
         raise ValueError(f"grids are 6-20 cells a side, got max_width={max_width}, max_height={max_height}")
     rng = np.random.default_rng([seed, 23])
@@ -111,6 +113,12 @@ def random_scenario(seed: int, folder: str | Path, *, max_width: int = 20, max_h
         norms.append(_zone_norm(zone, rng))
         features.append({"name": "in_zone", "value": _zone_text(zone)})
     third = [k for k in extra] + (["zone"] if zone is not None else [])
+    if moving:  # drawn last: the room without walkers is the one moving=False gives
+        spec, kind_norms, kind_params = _walker_kind(rng, draw)
+        entities["walker"], norms, traits["kinds"] = spec, norms + kind_norms, traits["kinds"] + ["walker"]
+        params.update(kind_params)
+        features.append({"name": "at_walker", "for_each": "walker", "value": _on_cell()})
+        third.append("walker")
     if third:  # a third declared metric, to keep every metric treated alike (CLI lines, JSON, CSV)
         kind = third[int(rng.integers(len(third)))]
         metrics[THIRD_METRIC.get(kind, "zone_entered_rate")] = _third_metric(kind)
@@ -280,6 +288,23 @@ def _task_kind(rng: np.random.Generator, draw: _Drawer):
                         "!self.needs_visit", 2.0)], params
 
 
+def _walker_kind(rng: np.random.Generator, draw: _Drawer):
+    """People who pace their row: the turn comes first, so that no step leaves the grid."""
+    count = int(rng.integers(1, 3))
+    spec = {"description": "A person who paces a row of the room (its place is status: it moves).", "count": count,
+            "cells": draw.cells(count),
+            "status": {"x": {"type": "int", "description": "where along its row it is (moves)"},
+                       "y": {"type": "int", "description": "its row"},
+                       "heading": {"type": "int", "initial": "self.index % 2 == 0 ? 1 : -1", "description": "+1 right, -1 left"}},
+            "rules": [{"when": "self.x + self.heading < 0 || self.x + self.heading > grid.width - 1",
+                       "set": {"heading": "-self.heading"}},
+                      {"probability": "params.walk_probability", "set": {"x": "self.x + self.heading"}}],
+            "display": [{"status": "walking", "color": "#ff9800"}]}
+    params = {"walk_probability": round(float(rng.uniform(0.3, 0.9)), 2)}
+    return spec, [_norm("keep_off_walker", "Never stand where a walking person is.", "prohibition", "walker", "true",
+                        "false", float(rng.choice([5.0, 10.0])))], params
+
+
 _KINDS = {"exit": _exit_kind, "hazard": _hazard_kind, "task": _task_kind}
 
 
@@ -311,4 +336,5 @@ def _third_metric(kind: str) -> dict[str, str]:
                           "machines the robot touched while hot, of all that were hot"),
         "task": _metric("visit_task", "fulfilled", "period", "higher", "visits made, of all needs"),
         "zone": _metric("stay_out_of_zone", "violated", "period", "lower", "episodes in which the robot entered the zone"),
+        "walker": _metric("keep_off_walker", "violated", "entity", "lower", "walkers the robot stood on (after a step), of all walkers"),
     }[kind]

@@ -20,16 +20,17 @@ from normsim.validate import validate
 from normsim.worlds import make_env
 
 QUICK_SEEDS = (0, 1, 5)
+MOVING_SEEDS = (3, 4)
 SLOW_SEEDS = tuple(range(2, 42))
 EPISODES = 20
 
 
-def check_generated(seed: int, folder, max_width: int = 20, episodes: int = EPISODES) -> None:
-    generated = random_scenario(seed, folder, max_width=max_width)
+def check_generated(seed: int, folder, max_width: int = 20, episodes: int = EPISODES, moving: bool = False) -> None:
+    generated = random_scenario(seed, folder, max_width=max_width, moving=moving)
     found = validate([str(generated.scenario_path)])
     assert found.problems == [] and found.warnings == [], (found.problems, found.warnings, generated.traits)
     scenario = load_scenario(str(generated.scenario_path))  # the user's path: by file name
-    assert 6 <= scenario.grid.width <= max_width and 1 <= len(scenario.entities) <= 3
+    assert 6 <= scenario.grid.width <= max_width and 1 + moving <= len(scenario.entities) <= 3 + moving
     world = generated.world()
 
     parallel_api_test(make_env(world), num_cycles=60)
@@ -97,6 +98,32 @@ def test_the_generator_covers_the_language(tmp_path):
     assert again.scenario_path.read_text() + again.norms_path.read_text() == texts[7]  # reproducible by seed
 
 
-def test_moving_kinds_are_a_hook_not_a_guess(tmp_path):
-    with pytest.raises(NotImplementedError, match="#22"):
-        random_scenario(0, tmp_path, moving=True)
+@pytest.mark.parametrize("seed", MOVING_SEEDS)
+def test_a_generated_scenario_with_walkers_holds(seed, tmp_path):
+    check_generated(seed, tmp_path, max_width=10, moving=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SLOW_SEEDS[:20])
+def test_many_generated_scenarios_with_walkers_hold(seed, tmp_path):
+    check_generated(seed, tmp_path, episodes=40, moving=True)
+
+
+def test_walkers_join_the_same_room_and_their_norm_follows_them(tmp_path):
+    """``moving=True`` adds walkers to the room ``moving=False`` draws (every other kind on its cells), and
+    their prohibition is on where they are now: after they step, its target row is on their new cells."""
+    still, walking = random_scenario(4, tmp_path / "still"), random_scenario(4, tmp_path / "walking", moving=True)
+    a, b = load_scenario(str(still.scenario_path)), load_scenario(str(walking.scenario_path))
+    assert set(b.entities) == set(a.entities) | {"walker"}
+    assert all(b.entities[k].cells == a.entities[k].cells for k in a.entities)
+    world = walking.world()
+    assert world.places.moving and not still.world().places.moving
+    env = make_env(world)
+    env.reset(seed=0)
+    for _ in range(6):
+        env.step({agent: env.action_space(agent).sample() for agent in env.agents})
+    places = world.places.now(env)
+    walker = [j for j, i in enumerate(world.instances) if i.norm.id == "keep_off_walker"]
+    on = world.places.targets(places)[1:][walker] >= 1.0  # [walkers, S]
+    cells = places.astype(int)
+    assert [np.flatnonzero(row).tolist() for row in on] == [[world.state_of(x, y)] for x, y in cells]
