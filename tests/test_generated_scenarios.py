@@ -44,7 +44,8 @@ def check_generated(seed: int, folder, max_width: int = 20, episodes: int = EPIS
         assert not math.isnan(e), (name, generated.traits)
         if math.isnan(r):  # the random robot never opened a period: nothing to compare on
             continue
-        better = e > r if metric.better == "higher" else e < r
+        best = 1.0 if metric.better == "higher" else 0.0
+        better = (e > r if metric.better == "higher" else e < r) or e == r == best  # a tie only at the best there is
         assert better, f"seed {seed}: the expert's {name} {e:.3f} is not better than a random robot's {r:.3f} ({generated.traits})"
 
 
