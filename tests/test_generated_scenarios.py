@@ -2,7 +2,7 @@
 
 Each generated pair of files is written as YAML and loaded the way a user's file is. For each:
 it validates (``normsim validate``), passes PettingZoo's parallel API and seed tests, its norm
-report agrees with its metrics, and the expert does better than a random robot on every metric.
+report agrees with its metrics, and the expert does better than a random robot on every metric (or both are at its best).
 A few seeds run in the default suite; ``-m slow`` runs many more.
 """
 from __future__ import annotations
