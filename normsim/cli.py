@@ -300,12 +300,35 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="normsim", description="Robots that learn social norms from demonstrations.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_validate(sub)
+    _add_demos(sub)
 
+    from normsim.recording.importing import add_import_parser
+    from normsim.recording.play import add_play_parser
+
+    add_import_parser(sub)  # `normsim demos import FILE ...` (main routes it here)
+    add_play_parser(sub)
+    _add_rollout(sub)
+    _add_train(sub)
+    _add_evaluate(sub)
+
+    from normsim.export import add_export_parser
+
+    add_export_parser(sub)
+    _add_learners_and_quickstart(sub)
+    _add_reproduce(sub)
+    _add_sweep(sub)
+    return clihelp.explain(parser)  # every option's default in --help
+
+
+def _add_validate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("validate", help="check norm and scenario files")
     p.add_argument("paths", nargs="+", help="files or folders (every YAML file inside)")
     p.add_argument("--scenario", help="check norm files as this scenario's norms (its vocabulary, every cell)")
     p.add_argument("--strict", action="store_true", help="treat warnings (e.g. an undeclared obligation/prohibition clash) as errors: exit 2")
 
+
+def _add_demos(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demos", help="write expert demonstrations (`normsim demos import FILE`: logged ones)")
     cliargs.scenario_args(p)
     p.add_argument("--episodes", type=count(1), default=200)
@@ -315,12 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="npz: normsim's file; minari: a Minari dataset in $MINARI_DATASETS_PATH (pip install 'normsim[data]')")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
 
-    from normsim.recording.importing import add_import_parser
-    from normsim.recording.play import add_play_parser
 
-    add_import_parser(sub)  # `normsim demos import FILE ...` (main routes it here)
-    add_play_parser(sub)
-
+def _add_rollout(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("rollout", help="run multi-agent episodes with a policy per agent")
     cliargs.scenario_args(p)
     p.add_argument("--policy", action="append", metavar="AGENT=POLICY",
@@ -331,6 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace --render's file if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="fit a learner to demonstrations")
     cliargs.scenario_args(p)
     p.add_argument("--learner", default="cnirl", help="see `normsim learners`")
@@ -348,6 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="resume (or train) although demos, scenario or learner settings differ from the recorded ones")
     p.add_argument("--hp", action="append", metavar="NAME=VALUE", help=HP_HELP)
 
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score a trained model beside the expert on held-out episodes")
     cliargs.scenario_args(p)
     p.add_argument("--model", required=True, help="a folder written by `normsim train`")
@@ -355,10 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
-    from normsim.export import add_export_parser
 
-    add_export_parser(sub)
-
+def _add_learners_and_quickstart(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("learners", help="list the learners (built in and installed), or one learner's settings")
     p.add_argument("name", nargs="?", help="a learner: list its settings with type, default and meaning")
 
@@ -368,12 +389,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=150)
     p.add_argument("--episodes", type=int, default=100)
 
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="a figure of the paper: fig4, fig5, fig6 or fig7")
     p.add_argument("figure")
     p.add_argument("--quick", action="store_true", help="a small version that runs in minutes")
     p.add_argument("--out", required=True)
     _executor_args(p)
 
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="train and score learners over scenarios x objects x seeds")
     p.add_argument("--scenario", action="append", required=True, help="repeatable: a scenario name or file")
     p.add_argument("--learner", action="append", required=True, help="repeatable: see `normsim learners`")
@@ -387,7 +412,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a value of every scenario, e.g. gamma=0.9")
     p.add_argument("--out", required=True)
     _executor_args(p)
-    return clihelp.explain(parser)  # every option's default in --help
 
 
 HP_HELP = "repeatable: a learner setting as a YAML value (see `normsim learners NAME`)"

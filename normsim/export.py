@@ -153,70 +153,22 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
     """Write the norm file a trained model amounts to (see the module docstring); atomically."""
     from normsim.files import write_atomic
     from normsim.ontology import dump_yaml
-    from normsim.core.problem import modality_sign
     from normsim.evaluation.rollout import EXPORT_SEED_OFFSET
-    from normsim.training import load_model, read_model_info
+    from normsim.training import read_model_info
     from normsim.worlds import make_world
 
-    if world.places.moving:  # its reward maps would be read at the start places: said, not done
-        raise NormsimError(f"export-norms reads each reward on fixed entity cells; {world.scenario.name}'s norms follow "
-                           "moving entities' places", field="norms")
-    learner = load_model(model_dir, world)
+    learner, rewards = _exportable(model_dir, world)
     info = read_model_info(model_dir)
-    try:
-        rewards = np.asarray(learner.rewards(), np.float64)
-        learner.activations(np.array([world.mdp.start]), np.zeros((1, world.context_size), np.float32))
-    except NotImplementedError:
-        raise NormsimError(f"learner {learner.name!r} has no per-norm rewards and activations to export; "
-                           f"export-norms reads models such as cnirl", field="--model") from None
-    beta, beta_e = world.scenario.beta, world.scenario.expert_beta
     states, contexts, statuses = _held_out(world, learner, episodes, seed + EXPORT_SEED_OFFSET)
     weights = learner.activations(states, contexts)  # [T, K+1]
     forms = _forms(world)
     d, C = _read_rewards(world, rewards, np.concatenate([form.maps for form in forms]))
     U = weights @ C.T  # [T, M]: learned pay for each form's target of each of its entities
     u0 = weights @ d
-    bounds = np.cumsum([0] + [len(form.maps) for form in forms])
-
-    found: list[dict[str, Any]] = []
-    for f, form in enumerate(forms):
-        norm, fields = form.norm, form.fields
-        status = statuses[form.kind] if form.kind is not None else np.zeros((len(states), 1, 0), bool)  # [T, n, F]
-        codes = status @ (1 << np.arange(len(fields)))  # [T, n] one integer per status combination
-        for modality, sign in ((m, float(modality_sign(m))) for m in SIGNED):
-            score = sign * U[:, bounds[f]:bounds[f + 1]]
-            groups, inverse, counts = np.unique(codes.ravel(), return_inverse=True, return_counts=True)
-            means = np.bincount(inverse, weights=score.ravel()) / counts
-            peak = means.max()
-            if peak * beta / beta_e < min_sanction:  # in the expert's units (soft VI homogeneity)
-                continue  # the model never pays this form with this sign: no such norm
-            keys = ((groups[:, None] >> np.arange(len(fields))) & 1).astype(bool)
-            condition = _fit_condition(keys, means >= threshold * peak, counts)
-            found.append({"norm": norm, "modality": modality, "score": score, "condition": _cel(fields, condition),
-                          "deactivation": _cel(fields, condition, negate=True), "active": _holds(condition, status)})
-
+    betas = world.scenario.beta, world.scenario.expert_beta
+    found = _used_forms(forms, statuses, U, len(states), betas, threshold, min_sanction)
     originals = {(norm.for_each, norm.applies, norm.target, norm.modality): norm for norm in world.norm_set.norms}
-    norms_out = []
-    for x in found:
-        norm, active = x["norm"], x["active"]
-        if x["modality"] == "obligation":  # per step, the best-paid active entity: the one the expert pursues
-            steps = np.flatnonzero(active.any(1))
-            paid = np.where(active, x["score"], -np.inf)[steps].max(1)
-        else:
-            steps, entities = np.nonzero(active)
-            paid = x["score"][steps, entities]
-        ratio = paid.mean() / u0[steps].mean() if steps.size and u0[steps].mean() > 0 else 0.0
-        same = originals.get((norm.for_each, norm.applies, norm.target, x["modality"]))
-        norms_out.append({
-            "id": same.id if same else f"learned_{x['modality']}_{norm.id}",
-            "description": f"Exported from {learner.name}: {x['modality']} on the target of {norm.id}, "
-                           f"active while {x['condition']}.",
-            "modality": x["modality"], **({"for_each": norm.for_each} if norm.for_each else {}),
-            "applies": norm.applies, "target": norm.target,
-            "activation": x["condition"], "deactivation": x["deactivation"],
-            "sanction": float(ratio) if ratio > min_sanction else 1.0,  # the closed form; calibrated below
-            "authority": (same or norm).authority, "priority": (same or norm).priority,
-        })
+    norms_out = [_norm_entry(x, originals, u0, learner.name, min_sanction) for x in found]
     if not norms_out:
         raise NormsimError("the model pays no norm target with either sign: nothing to export", field="--model")
 
@@ -230,18 +182,91 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
         fit = _calibrate(exported, norms_out, states, active, learner.action_probabilities(states, contexts))
     for norm, sanction in zip(norms_out, fit.pop("sanctions")):
         norm["sanction"] = round(float(sanction), 4)
-    header = (
+    header = _header(model_dir, world, learner, info, fit, len(states), episodes, seed, threshold)
+    write_atomic(out_path, header + dump_yaml({"norms": norms_out}))
+    return ExportResult(out_path, norms_out, fit, len(states), header)
+
+
+def _exportable(model_dir: str | Path, world: World) -> tuple[Any, np.ndarray]:
+    """The trained learner and its reward maps, or a NormsimError saying why it cannot be exported."""
+    from normsim.training import load_model
+
+    if world.places.moving:  # its reward maps would be read at the start places: said, not done
+        raise NormsimError(f"export-norms reads each reward on fixed entity cells; {world.scenario.name}'s norms follow "
+                           "moving entities' places", field="norms")
+    learner = load_model(model_dir, world)
+    try:
+        rewards = np.asarray(learner.rewards(), np.float64)
+        learner.activations(np.array([world.mdp.start]), np.zeros((1, world.context_size), np.float32))
+    except NotImplementedError:
+        raise NormsimError(f"learner {learner.name!r} has no per-norm rewards and activations to export; "
+                           f"export-norms reads models such as cnirl", field="--model") from None
+    return learner, rewards
+
+
+def _used_forms(forms: list, statuses: dict, U: np.ndarray, n_steps: int, betas: tuple[float, float], threshold: float,
+                min_sanction: float) -> list[dict[str, Any]]:
+    """Each (form, modality) the model pays enough, with its fitted condition and where that holds."""
+    from normsim.core.problem import modality_sign
+
+    beta, beta_e = betas  # the learner's and the expert's
+    bounds = np.cumsum([0] + [len(form.maps) for form in forms])
+    found: list[dict[str, Any]] = []
+    for f, form in enumerate(forms):
+        norm, fields = form.norm, form.fields
+        status = statuses[form.kind] if form.kind is not None else np.zeros((n_steps, 1, 0), bool)  # [T, n, F]
+        codes = status @ (1 << np.arange(len(fields)))  # [T, n] one integer per status combination
+        for modality, sign in ((m, float(modality_sign(m))) for m in SIGNED):
+            score = sign * U[:, bounds[f]:bounds[f + 1]]
+            groups, inverse, counts = np.unique(codes.ravel(), return_inverse=True, return_counts=True)
+            means = np.bincount(inverse, weights=score.ravel()) / counts
+            peak = means.max()
+            if peak * beta / beta_e < min_sanction:  # in the expert's units (soft VI homogeneity)
+                continue  # the model never pays this form with this sign: no such norm
+            keys = ((groups[:, None] >> np.arange(len(fields))) & 1).astype(bool)
+            condition = _fit_condition(keys, means >= threshold * peak, counts)
+            found.append({"norm": norm, "modality": modality, "score": score, "condition": _cel(fields, condition),
+                          "deactivation": _cel(fields, condition, negate=True), "active": _holds(condition, status)})
+    return found
+
+
+def _norm_entry(x: dict[str, Any], originals: dict, u0: np.ndarray, learner_name: str,
+                min_sanction: float) -> dict[str, Any]:
+    """One used form as a norm file entry, its sanction the closed form (calibrated later)."""
+    norm, active = x["norm"], x["active"]
+    if x["modality"] == "obligation":  # per step, the best-paid active entity: the one the expert pursues
+        steps = np.flatnonzero(active.any(1))
+        paid = np.where(active, x["score"], -np.inf)[steps].max(1)
+    else:
+        steps, entities = np.nonzero(active)
+        paid = x["score"][steps, entities]
+    ratio = paid.mean() / u0[steps].mean() if steps.size and u0[steps].mean() > 0 else 0.0
+    same = originals.get((norm.for_each, norm.applies, norm.target, x["modality"]))
+    return {
+        "id": same.id if same else f"learned_{x['modality']}_{norm.id}",
+        "description": f"Exported from {learner_name}: {x['modality']} on the target of {norm.id}, "
+                       f"active while {x['condition']}.",
+        "modality": x["modality"], **({"for_each": norm.for_each} if norm.for_each else {}),
+        "applies": norm.applies, "target": norm.target,
+        "activation": x["condition"], "deactivation": x["deactivation"],
+        "sanction": float(ratio) if ratio > min_sanction else 1.0,  # the closed form; calibrated below
+        "authority": (same or norm).authority, "priority": (same or norm).priority,
+    }
+
+
+def _header(model_dir: str | Path, world: World, learner: Any, info: dict, fit: dict[str, float], n_steps: int,
+            episodes: int, seed: int, threshold: float) -> str:
+    """The exported file's comment lines: where it came from and how well it fits."""
+    return (
         f"# Exported by `normsim export-norms` from the model {Path(model_dir)} ({learner.name}, "
         f"{learner.iteration} iterations, seed {info['seed']}),\n"
         f"# trained on scenario {world.scenario.name} with {', '.join(k.describe() for k in world.kinds.values())} "
         f"(norm file {world.scenario.norms_path.name}). Read off the model, not written by hand.\n"
-        f"# Fitted on {len(states)} steps of {episodes} held-out episodes of the learned policy (seed {seed}): activation\n"
+        f"# Fitted on {n_steps} steps of {episodes} held-out episodes of the learned policy (seed {seed}): activation\n"
         f"# at threshold {threshold:g}; sanctions calibrated at expert_beta {world.scenario.expert_beta:g}. Mean log-likelihood of\n"
         f"# the learned policy's choices under this expert: {fit['calibrated']:.4f} (closed form {fit['closed_form']:.4f}; "
         f"the policy itself {fit['self']:.4f}).\n"
     )
-    write_atomic(out_path, header + dump_yaml({"norms": norms_out}))
-    return ExportResult(out_path, norms_out, fit, len(states), header)
 
 
 def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndarray, active: np.ndarray,

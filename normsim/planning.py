@@ -407,6 +407,8 @@ def _fixed_point(step: Callable[[Tensor], Tensor], x0: Tensor, tol: float, scale
     best = torch.full((K,), torch.inf, dtype=x0.dtype, device=x0.device)
     history: list[tuple[Tensor, Tensor]] = []  # memory > 1: (dF, dG), oldest first
     tiny = torch.finfo(x0.dtype).tiny
+    pair: Tensor | None = None  # memory == 1 only, as dG
+    dG: Tensor | None = None
     if memory == 1:
         # [f, dF] side by side, in two buffers used in turn: one bmm then gives both dot
         # products of the secant coefficient (3 kernels fewer per iteration than vecdots).
@@ -414,7 +416,6 @@ def _fixed_point(step: Callable[[Tensor], Tensor], x0: Tensor, tol: float, scale
         pair = buffers[0]
         pair[:, 0] = f
         f = pair[:, 0]
-        dG: Tensor | None = None
 
     def bound() -> Tensor:
         magnitude = g.abs().amax() if joint else g.abs().amax(1)
@@ -433,22 +434,10 @@ def _fixed_point(step: Callable[[Tensor], Tensor], x0: Tensor, tol: float, scale
             if iterations % _GUARD_EVERY == 0:
                 limit = bound()
                 diverging = res > 10.0 * best
-                if (history or (memory == 1 and dG is not None)) and bool(diverging.any()):
-                    keep = (~diverging).to(x0.dtype).unsqueeze(1)
-                    if memory == 1:
-                        pair[:, 1] *= keep
-                        dG = dG * keep
-                    else:
-                        history = [(dF * keep, dG_ * keep) for dF, dG_ in history]
+                if (history or dG is not None) and bool(diverging.any()):
+                    dG, history = _restart(diverging, x0.dtype, pair, dG, history)
                 best = torch.minimum(best, res)
-        if memory == 1 and dG is not None:
-            dots = torch.bmm(pair, pair[:, 1:2].transpose(1, 2))  # [K, 2, 1]: <f, dF>, <dF, dF>
-            c = dots[:, 0].div_(dots[:, 1].add_(tiny))
-            x_new = torch.addcmul(g, c, dG, value=-1.0)
-        elif history:
-            x_new = g - _anderson_correction(history, f)
-        else:
-            x_new = g
+        x_new = _extrapolate(g, f, pair, dG, history, tiny)
         g_new = step(x_new)
         iterations += 1
         if memory == 1:
@@ -464,6 +453,29 @@ def _fixed_point(step: Callable[[Tensor], Tensor], x0: Tensor, tol: float, scale
                 if len(history) > memory:
                     history.pop(0)
         x, g, f = x_new, g_new, f_new
+
+
+def _restart(diverging: Tensor, dtype: torch.dtype, pair: Tensor | None, dG: Tensor | None,
+             history: list[tuple[Tensor, Tensor]]) -> tuple[Tensor | None, list[tuple[Tensor, Tensor]]]:
+    """Zero the history of the diverging rows (``[K]`` bool), so that their next step is a plain one:
+    in place in ``pair``'s dF half with memory 1, and the new ``(dG, history)``."""
+    keep = (~diverging).to(dtype).unsqueeze(1)
+    if pair is not None:
+        pair[:, 1] *= keep
+        return dG * keep, history
+    return dG, [(dF * keep, dG_ * keep) for dF, dG_ in history]
+
+
+def _extrapolate(g: Tensor, f: Tensor, pair: Tensor | None, dG: Tensor | None, history: list[tuple[Tensor, Tensor]],
+                 tiny: float) -> Tensor:
+    """The next iterate from the plain step ``g``: the secant rule (memory 1), Anderson's (memory > 1) or ``g``."""
+    if dG is not None:
+        dots = torch.bmm(pair, pair[:, 1:2].transpose(1, 2))  # [K, 2, 1]: <f, dF>, <dF, dF>
+        c = dots[:, 0].div_(dots[:, 1].add_(tiny))
+        return torch.addcmul(g, c, dG, value=-1.0)
+    if history:
+        return g - _anderson_correction(history, f)
+    return g
 
 
 def _anderson_correction(history: list[tuple[Tensor, Tensor]], f: Tensor) -> Tensor:

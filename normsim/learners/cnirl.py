@@ -216,6 +216,10 @@ class CNIRL(Learner):
             {"params": [self.theta], "lr": float(lr_theta)},
             {"params": list(self.alpha.parameters()), "lr": float(lr_alpha)},
         ], fused=True)  # one kernel for all parameters: 3x faster than the per-tensor loop on these small tensors
+        self._init_state(problem, mask)
+
+    def _init_state(self, problem: LearningProblem, mask: np.ndarray) -> None:
+        """What the steps fill in: the input normaliser, warm starts, caches and the demonstrations' rows."""
         self._input_mean = torch.zeros(problem.activation_size, dtype=self.dtype)
         self._input_std = torch.ones(problem.activation_size, dtype=self.dtype)
         self._normaliser_fitted = False

@@ -31,7 +31,7 @@ import os
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -174,6 +174,16 @@ def _cells_array(cells: Iterable, what: str) -> np.ndarray:
     return a
 
 
+class _Box(NamedTuple):
+    """A frame's layout in pixels: the figure's size and where the axes sit in it."""
+    W: int
+    H: int
+    bottom: float
+    ax_left: float
+    axes_w: float
+    axes_h: float
+
+
 class FrameRenderer:
     """Renders frames of one grid layout, reusing one figure.
 
@@ -230,6 +240,15 @@ class FrameRenderer:
 
     # -- layout ------------------------------------------------------------ #
     def _build(self, cmap: str) -> None:
+        box = self._layout()
+        self._build_axes(box)
+        self._build_reward_image(box, cmap)
+        self._build_grid_lines()
+        self._build_markers()
+        self._build_labels_and_caches(box)
+
+    def _layout(self) -> "_Box":
+        """Cell and figure sizes in pixels (sets ``out_shape`` and the cell sizes)."""
         W = self.size_px
         left, right = 46, (70 if self._has_cbar else 16)
         top = 26
@@ -255,11 +274,16 @@ class FrameRenderer:
         self.out_shape = (H, W, 3)
         self._cell_px = min(cell_w, cell_h)
         self._cell_w, self._cell_h = cell_w, cell_h
+        ax_left = left + (avail_w - axes_w) / 2
+        return _Box(W, H, bottom, ax_left, axes_w, axes_h)
 
+    def _build_axes(self, box: "_Box") -> None:
+        """The figure, its canvas and the axes with ticks, axis labels and the (animated) title."""
+        W, H, bottom, ax_left, axes_w, axes_h = box
+        cell_w, cell_h = self._cell_w, self._cell_h
         fig = Figure(figsize=(W / _DPI, H / _DPI), dpi=_DPI, facecolor="white")
         self._canvas = FigureCanvasAgg(fig)
         self.fig = fig
-        ax_left = left + (avail_w - axes_w) / 2
         ax = fig.add_axes((ax_left / W, bottom / H, axes_w / W, axes_h / H))
         self.ax = ax
         ax.set_xlim(-0.5, self.ncols - 0.5)
@@ -280,7 +304,10 @@ class FrameRenderer:
         self._title = ax.set_title("", fontsize=_FONT + 1, pad=4)
         self._title.set_animated(True)
 
-        # reward map
+    def _build_reward_image(self, box: "_Box", cmap: str) -> None:
+        """The reward map's image and, if asked for, its colour bar (cached by limits in ``_draw``)."""
+        W, H, bottom, ax_left, axes_w, axes_h = box
+        ax, fig = self.ax, self.fig
         self._image = ax.imshow(
             np.zeros((self.nrows, self.ncols)),
             cmap=cmap,
@@ -309,17 +336,21 @@ class FrameRenderer:
             self._cbar = None
             self._cax = None
 
-        # grid lines at cell boundaries
+    def _build_grid_lines(self) -> None:
+        """White lines at the cell boundaries."""
         segs = [((c - 0.5, -0.5), (c - 0.5, self.nrows - 0.5)) for c in range(1, self.ncols)]
         segs += [((-0.5, r - 0.5), (self.ncols - 0.5, r - 0.5)) for r in range(1, self.nrows)]
         self._grid = LineCollection(segs, colors=[(1, 1, 1, 0.35)], linewidths=0.6, zorder=1,
                                     animated=True)
-        ax.add_collection(self._grid)
+        self.ax.add_collection(self._grid)
 
+    def _build_markers(self) -> None:
+        """Entity stars, the robot's trajectory and dot, one line of markers per human status."""
+        ax = self.ax
         # marker sizes from the cell size (points)
         # (geometric mean: on a stretched track, markers may overlap a cell's
         # narrow side a little rather than shrink to dots)
-        cell_pt = float(np.sqrt(cell_w * cell_h)) * 72.0 / _DPI
+        cell_pt = float(np.sqrt(self._cell_w * self._cell_h)) * 72.0 / _DPI
         self._human_ms = float(np.clip(0.62 * cell_pt, 4.5, 12.0))
         self._robot_ms = float(np.clip(0.55 * cell_pt, 4.0, 10.0))
         self._entity_ms = float(np.clip(0.7 * cell_pt, 5.0, 13.0))
@@ -354,6 +385,11 @@ class FrameRenderer:
             )
             ax.add_line(ln)
             self._human_lines[key] = ln
+
+    def _build_labels_and_caches(self, box: "_Box") -> None:
+        """Label offsets, the legend's place and the blitting caches."""
+        H, bottom = box.H, box.bottom
+        ax, fig = self.ax, self.fig
         self._labels: list = []
         r = 0.5 * self._human_ms + 0.5  # points: marker radius plus a gap
         self._label_tf = {
@@ -526,7 +562,25 @@ class FrameRenderer:
         entity_cells: Iterable = (),
     ) -> np.ndarray:
         """Draw one frame and return it as an (H, W, 3) uint8 array (a copy)."""
-        # reward map
+        self._show_reward_map(reward_map)
+        goals = _cells_array(goal_cells, "goal_cells")
+        self._set_goals(goals)
+        ents = _cells_array(entity_cells, "entity_cells")
+        if len(ents):
+            self._entities.set_data(*self._disp(ents))
+        else:
+            self._entities.set_data([], [])
+        self._show_robot(robot, trajectory)
+        humans = list(humans)
+        present = self._show_humans(humans)
+        self._set_labels(humans)
+        self._set_legend(present, len(goals) > 0, len(ents) > 0)
+        self._title.set_text(title)
+        self._draw()
+        return self._frame()
+
+    def _show_reward_map(self, reward_map: np.ndarray | None) -> None:
+        """The map on its own colour limits (a flat map padded), or a grey background for ``None``."""
         if reward_map is not None:
             m = np.asarray(reward_map, dtype=float)
             if m.shape != (self.width, self.height):
@@ -554,16 +608,8 @@ class FrameRenderer:
             if self._cax is not None:
                 self._cax.set_visible(False)
 
-        # goals and entities
-        goals = _cells_array(goal_cells, "goal_cells")
-        self._set_goals(goals)
-        ents = _cells_array(entity_cells, "entity_cells")
-        if len(ents):
-            self._entities.set_data(*self._disp(ents))
-        else:
-            self._entities.set_data([], [])
-
-        # trajectory and robot
+    def _show_robot(self, robot: Sequence[float] | None, trajectory: np.ndarray | None) -> None:
+        """The robot's dot and the red line of its trajectory (either may be absent)."""
         if trajectory is not None and np.size(trajectory):
             tr = np.asarray(trajectory, dtype=float)
             if tr.ndim != 2 or tr.shape[1] != 2:
@@ -576,8 +622,8 @@ class FrameRenderer:
         else:
             self._robot.set_data([], [])
 
-        # humans
-        humans = list(humans)
+    def _show_humans(self, humans: list[Human]) -> set[str]:
+        """Each human on its status's line of markers; the status keys present."""
         by_key: dict[str, list[tuple[float, float]]] = {k: [] for k in self._human_lines}
         present = set()
         for h in humans:
@@ -593,11 +639,10 @@ class FrameRenderer:
                 ln.set_data(*self._disp(np.array(pts)))
             else:
                 ln.set_data([], [])
-        self._set_labels(humans)
-        self._set_legend(present, len(goals) > 0, len(ents) > 0)
-        self._title.set_text(title)
+        return present
 
-        self._draw()
+    def _frame(self) -> np.ndarray:
+        """The canvas as an (H, W, 3) uint8 copy of ``out_shape``."""
         buf = np.asarray(self._canvas.buffer_rgba())
         out = buf[..., :3]
         H, W, _ = self.out_shape

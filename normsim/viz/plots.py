@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
+from matplotlib.image import AxesImage
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 from matplotlib.ticker import MaxNLocator
@@ -122,17 +123,8 @@ def plot_reward_maps(
     marker (``KIND_MARKERS``, in order) and a legend entry; plain cells are all stars.
     Returns the legend's entries (none for plain cells).
     """
-    maps = np.asarray(maps, dtype=float)
-    if maps.ndim == 2:
-        maps = maps[None]
-    if maps.ndim != 3:
-        raise ValueError(f"maps must be [K, width, height], got shape {maps.shape}")
+    maps, names = _checked_maps(maps, names)
     K, width, height = maps.shape
-    names = list(names)
-    if len(names) != K:
-        raise ValueError(f"{K} maps but {len(names)} names")
-    if K == 0:
-        raise ValueError("no maps to plot")
     if orientation == "auto":
         orientation = "horizontal" if height >= 2 * width else "vertical"
     horizontal = orientation == "horizontal"
@@ -141,20 +133,8 @@ def plot_reward_maps(
     by_kind = dict(entity_cells) if isinstance(entity_cells, Mapping) else {"": entity_cells}
     kinds = [(kind, _cells(cells, "entity_cells"), KIND_MARKERS[i % len(KIND_MARKERS)] if kind else "*")
              for i, (kind, cells) in enumerate(by_kind.items())]
-
-    if horizontal:
-        cols, rows = 1, K
-        panel_w = min(9.0, max(4.5, 0.18 * ncols_d))
-        panel_h = max(0.9, panel_w * nrows_d / ncols_d * 1.6) + 0.55
-    else:
-        cols = int(math.ceil(math.sqrt(K)))
-        rows = int(math.ceil(K / cols))
-        panel_w = 3.3
-        panel_h = 2.55 * nrows_d / ncols_d + 0.5
-    finite = maps[np.isfinite(maps)]
-    glo, ghi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    if ghi - glo < 1e-12:
-        glo, ghi = glo - 0.5, ghi + 0.5
+    cols, rows, panel_w, panel_h = _panel_grid(K, horizontal, ncols_d, nrows_d)
+    shared = _limits(maps)
 
     with mpl.rc_context(_STYLE):
         fig = _figure(panel_w * cols + (0.6 if shared_colorbar else 0.0), panel_h * rows + (0.4 if suptitle else 0))
@@ -165,55 +145,11 @@ def plot_reward_maps(
             if k >= K:
                 ax.set_visible(False)
                 continue
-            m = maps[k]
-            data = m if horizontal else m.T
-            if shared_colorbar:
-                lo, hi = glo, ghi
-            else:
-                f = m[np.isfinite(m)]
-                lo, hi = (float(f.min()), float(f.max())) if f.size else (0.0, 1.0)
-                if hi - lo < 1e-12:
-                    lo, hi = lo - 0.5, hi + 0.5
-            im = ax.imshow(
-                np.ma.masked_invalid(data), origin="lower", interpolation="nearest",
-                extent=(-0.5, ncols_d - 0.5, -0.5, nrows_d - 0.5), vmin=lo, vmax=hi,
-                aspect="auto" if horizontal else "equal",
-            )
+            lo, hi = shared if shared_colorbar else _limits(maps[k])
+            im = _map_panel(ax, maps[k], lo, hi, horizontal, goals, kinds)
             images.append(im)
-            ax.grid(False)
-            for sp in ax.spines.values():
-                sp.set_visible(True)
-            # cell boundaries
-            segs = [((c - 0.5, -0.5), (c - 0.5, nrows_d - 0.5)) for c in range(1, ncols_d)]
-            segs += [((-0.5, r - 0.5), (ncols_d - 0.5, r - 0.5)) for r in range(1, nrows_d)]
-            ax.add_collection(LineCollection(segs, colors=[(1, 1, 1, 0.25)], linewidths=0.5, zorder=1))
-            ax.set_xlim(-0.5, ncols_d - 0.5)
-            ax.set_ylim(-0.5, nrows_d - 0.5)
-            ax.set_xticks(np.arange(0, ncols_d, _tick_step(ncols_d)))
-            ax.set_yticks(np.arange(0, nrows_d, _tick_step(nrows_d, 5 if horizontal else 8)))
-            ax.tick_params(which="major", length=2, labelsize=7)
-            for gx, gy in goals:
-                u, v = (gy, gx) if horizontal else (gx, gy)
-                ax.add_patch(Rectangle((u - 0.45, v - 0.45), 0.9, 0.9, fill=False,
-                                       edgecolor="black", linewidth=2.4, zorder=3))
-                ax.add_patch(Rectangle((u - 0.45, v - 0.45), 0.9, 0.9, fill=False,
-                                       edgecolor="white", linewidth=1.0, zorder=3.1))
-            for kind, ents, marker in kinds:
-                if len(ents):
-                    u, v = (ents[:, 1], ents[:, 0]) if horizontal else (ents[:, 0], ents[:, 1])
-                    ax.plot(u, v, linestyle="none", marker=marker, markersize=8 if marker == "*" else 6,
-                            markerfacecolor="black", markeredgecolor="white", markeredgewidth=0.6, zorder=4)
             ax.set_title(str(names[k]), fontsize=9, pad=3)
-            last_row = (k // cols == rows - 1) or (k + cols >= K)
-            if horizontal:
-                if last_row:
-                    ax.set_xlabel("y (along the track)", fontsize=8)
-                ax.set_ylabel("x (lane)", fontsize=8)
-            else:
-                if last_row:
-                    ax.set_xlabel("x", fontsize=8)
-                if k % cols == 0:
-                    ax.set_ylabel("y", fontsize=8)
+            _panel_axis_labels(ax, k, cols, rows, K, horizontal)
             if not shared_colorbar:
                 cb = fig.colorbar(im, ax=ax, fraction=0.046 if not horizontal else 0.025, pad=0.02)
                 cb.ax.tick_params(labelsize=7, length=2)
@@ -223,16 +159,106 @@ def plot_reward_maps(
             cb = fig.colorbar(images[0], ax=axes.ravel().tolist(), fraction=0.03, pad=0.02)
             cb.set_label("reward")
             cb.ax.tick_params(labelsize=7)
-        legend = [(kind, marker) for kind, ents, marker in kinds if kind and len(ents)]
-        if legend:
-            handles = [Line2D([], [], linestyle="none", marker=m, markersize=7, markerfacecolor="black",
-                              markeredgecolor="white", label=kind) for kind, m in legend]
-            if len(goals):
-                handles.append(Line2D([], [], linestyle="none", marker="s", markersize=8, markerfacecolor="none",
-                                      markeredgecolor="black", markeredgewidth=2, label="goal"))
-            fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
+        legend = _kinds_legend(fig, kinds, len(goals) > 0)
         _save(fig, path)
-        return [h.get_label() for h in handles] if legend else []
+        return legend
+
+
+def _checked_maps(maps: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, list[str]]:
+    """``maps`` as ``[K, width, height]`` floats (one 2-D map: K = 1) with one name each, or ValueError."""
+    maps = np.asarray(maps, dtype=float)
+    if maps.ndim == 2:
+        maps = maps[None]
+    if maps.ndim != 3:
+        raise ValueError(f"maps must be [K, width, height], got shape {maps.shape}")
+    K = maps.shape[0]
+    names = list(names)
+    if len(names) != K:
+        raise ValueError(f"{K} maps but {len(names)} names")
+    if K == 0:
+        raise ValueError("no maps to plot")
+    return maps, names
+
+
+def _panel_grid(K: int, horizontal: bool, ncols_d: int, nrows_d: int) -> tuple[int, int, float, float]:
+    """Columns, rows and one panel's width and height (inches): a track one per row, else near square."""
+    if horizontal:
+        panel_w = min(9.0, max(4.5, 0.18 * ncols_d))
+        return 1, K, panel_w, max(0.9, panel_w * nrows_d / ncols_d * 1.6) + 0.55
+    cols = int(math.ceil(math.sqrt(K)))
+    return cols, int(math.ceil(K / cols)), 3.3, 2.55 * nrows_d / ncols_d + 0.5
+
+
+def _limits(values: np.ndarray) -> tuple[float, float]:
+    """Colour limits: the finite values' range, widened by 0.5 each way when flat; (0, 1) when none is finite."""
+    finite = values[np.isfinite(values)]
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    if hi - lo < 1e-12:
+        lo, hi = lo - 0.5, hi + 0.5
+    return lo, hi
+
+
+def _map_panel(ax, m: np.ndarray, lo: float, hi: float, horizontal: bool, goals: np.ndarray, kinds: list) -> AxesImage:
+    """One reward map on ``ax``: the image, cell boundaries, ticks, goal outlines and entity markers."""
+    ncols_d, nrows_d = (m.shape[1], m.shape[0]) if horizontal else m.shape
+    data = m if horizontal else m.T
+    im = ax.imshow(
+        np.ma.masked_invalid(data), origin="lower", interpolation="nearest",
+        extent=(-0.5, ncols_d - 0.5, -0.5, nrows_d - 0.5), vmin=lo, vmax=hi,
+        aspect="auto" if horizontal else "equal",
+    )
+    ax.grid(False)
+    for sp in ax.spines.values():
+        sp.set_visible(True)
+    # cell boundaries
+    segs = [((c - 0.5, -0.5), (c - 0.5, nrows_d - 0.5)) for c in range(1, ncols_d)]
+    segs += [((-0.5, r - 0.5), (ncols_d - 0.5, r - 0.5)) for r in range(1, nrows_d)]
+    ax.add_collection(LineCollection(segs, colors=[(1, 1, 1, 0.25)], linewidths=0.5, zorder=1))
+    ax.set_xlim(-0.5, ncols_d - 0.5)
+    ax.set_ylim(-0.5, nrows_d - 0.5)
+    ax.set_xticks(np.arange(0, ncols_d, _tick_step(ncols_d)))
+    ax.set_yticks(np.arange(0, nrows_d, _tick_step(nrows_d, 5 if horizontal else 8)))
+    ax.tick_params(which="major", length=2, labelsize=7)
+    for gx, gy in goals:
+        u, v = (gy, gx) if horizontal else (gx, gy)
+        ax.add_patch(Rectangle((u - 0.45, v - 0.45), 0.9, 0.9, fill=False,
+                               edgecolor="black", linewidth=2.4, zorder=3))
+        ax.add_patch(Rectangle((u - 0.45, v - 0.45), 0.9, 0.9, fill=False,
+                               edgecolor="white", linewidth=1.0, zorder=3.1))
+    for kind, ents, marker in kinds:
+        if len(ents):
+            u, v = (ents[:, 1], ents[:, 0]) if horizontal else (ents[:, 0], ents[:, 1])
+            ax.plot(u, v, linestyle="none", marker=marker, markersize=8 if marker == "*" else 6,
+                    markerfacecolor="black", markeredgecolor="white", markeredgewidth=0.6, zorder=4)
+    return im
+
+
+def _panel_axis_labels(ax, k: int, cols: int, rows: int, K: int, horizontal: bool) -> None:
+    """Axis labels on the outer panels only (x under the last row, y on the first column)."""
+    last_row = (k // cols == rows - 1) or (k + cols >= K)
+    if horizontal:
+        if last_row:
+            ax.set_xlabel("y (along the track)", fontsize=8)
+        ax.set_ylabel("x (lane)", fontsize=8)
+    else:
+        if last_row:
+            ax.set_xlabel("x", fontsize=8)
+        if k % cols == 0:
+            ax.set_ylabel("y", fontsize=8)
+
+
+def _kinds_legend(fig: Figure, kinds: list, has_goal: bool) -> list[str]:
+    """A legend of the named entity kinds present (and the goal), under the panels; its entries."""
+    legend = [(kind, marker) for kind, ents, marker in kinds if kind and len(ents)]
+    if not legend:
+        return []
+    handles = [Line2D([], [], linestyle="none", marker=m, markersize=7, markerfacecolor="black",
+                      markeredgecolor="white", label=kind) for kind, m in legend]
+    if has_goal:
+        handles.append(Line2D([], [], linestyle="none", marker="s", markersize=8, markerfacecolor="none",
+                              markeredgecolor="black", markeredgewidth=2, label="goal"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
+    return [h.get_label() for h in handles]
 
 
 # --------------------------------------------------------------------------- #
@@ -472,6 +498,30 @@ def plot_scaling(
     stopped before any measurement gets its ``x`` at the top of the panel, at
     the number of objects where it stopped.
     """
+    prepared = _scaling_series(results)
+    all_x = [float(p[0]) for _, _, pts, _ in prepared for p in pts]
+    all_x += [float(at[0]) for *_, stops in prepared for (at, _r) in stops if np.isfinite(at[0])]
+
+    with mpl.rc_context(_STYLE):
+        fig = _figure(10.0, 3.9)
+        axes = fig.subplots(1, 2)
+        for ax, logy in zip(axes, (False, True)):
+            _scaling_panel(ax, logy, prepared, all_x)
+        if prepared:
+            handles = [Line2D([], [], color=c, marker="o", markersize=4, label=l) for l, c, _, _ in prepared]
+            fig.legend(handles=handles, loc="outside right upper", frameon=False)
+            notes = [Line2D([], [], color=c, marker="x", linestyle="none", markersize=7, markeredgewidth=2,
+                            label=f"{learner} stopped after {ox:g}: {reason}")
+                     for learner, c, _, stops in prepared for (ox, _s), reason in stops]
+            if notes:
+                fig.legend(handles=notes, loc="outside lower center", ncols=2, frameon=False, fontsize=7.5)
+        fig.suptitle(title, fontsize=11)
+        _save(fig, path)
+
+
+def _scaling_series(results: Mapping[str, Sequence[Mapping]]) -> list[tuple[str, str, np.ndarray, list]]:
+    """Per learner: its name, colour, measured ``[n, 2]`` (objects, seconds) points and its stops,
+    each ``((objects, seconds or None), reason)`` at the last point measured before it."""
     prepared = []
     for i, (learner, rows) in enumerate(results.items()):
         rows = sorted(rows, key=lambda r: _num(r.get("objects")))
@@ -489,55 +539,42 @@ def plot_scaling(
                 if item not in stops:
                     stops.append(item)
         prepared.append((learner, f"C{i % 10}", np.array(pts).reshape(-1, 2), stops))
+    return prepared
 
-    all_x = [float(p[0]) for _, _, pts, _ in prepared for p in pts]
-    all_x += [float(at[0]) for *_, stops in prepared for (at, _r) in stops if np.isfinite(at[0])]
 
-    with mpl.rc_context(_STYLE):
-        fig = _figure(10.0, 3.9)
-        axes = fig.subplots(1, 2)
-        for ax, logy in zip(axes, (False, True)):
-            for learner, color, pts, stops in prepared:
-                if len(pts):
-                    y = np.where(pts[:, 1] > 0, pts[:, 1], np.nan) if logy else pts[:, 1]
-                    ax.plot(pts[:, 0], y, color=color, marker="o", markersize=4, label=learner)
-            if logy:
-                ax.set_yscale("log")
-                ax.set_ylabel("seconds per iteration (log scale)")
-                ax.set_title("log scale")
+def _scaling_panel(ax, logy: bool, prepared: list, all_x: list[float]) -> None:
+    """One panel of Fig. 6 (linear or log y): the curves, shared x limits, an ``x`` where each learner stopped."""
+    for learner, color, pts, stops in prepared:
+        if len(pts):
+            y = np.where(pts[:, 1] > 0, pts[:, 1], np.nan) if logy else pts[:, 1]
+            ax.plot(pts[:, 0], y, color=color, marker="o", markersize=4, label=learner)
+    if logy:
+        ax.set_yscale("log")
+        ax.set_ylabel("seconds per iteration (log scale)")
+        ax.set_title("log scale")
+    else:
+        measured = [float(p[:, 1].max()) for _, _, p, _ in prepared if len(p)]
+        top = max(measured) if measured else 1.0
+        ax.set_ylim(0, top * 1.3 if top > 0 else 1.0)
+        ax.set_ylabel("seconds per iteration")
+        ax.set_title("linear scale")
+    ax.set_xlabel("number of objects")
+    ax.xaxis.get_major_locator().set_params(integer=True)
+    if all_x:
+        lo_x, hi_x = min(all_x), max(all_x)
+        pad = max(0.5, 0.08 * (hi_x - lo_x))
+        ax.set_xlim(lo_x - pad, hi_x + pad)
+    if logy:
+        ax.autoscale_view()
+        y0, y1 = ax.get_ylim()
+        ax.set_ylim(y0, y1 * 1.6)  # head room for annotations
+    # The stopped markers on the curves; their reasons go in a legend under the panels.
+    top_tf = blended_transform_factory(ax.transData, ax.transAxes)
+    for learner, color, pts, stops in prepared:
+        for (ox, sec), reason in stops:
+            if sec is None or not np.isfinite(sec) or (logy and sec <= 0):
+                xy, tf = (ox, 0.92), top_tf
             else:
-                measured = [float(p[:, 1].max()) for _, _, p, _ in prepared if len(p)]
-                top = max(measured) if measured else 1.0
-                ax.set_ylim(0, top * 1.3 if top > 0 else 1.0)
-                ax.set_ylabel("seconds per iteration")
-                ax.set_title("linear scale")
-            ax.set_xlabel("number of objects")
-            ax.xaxis.get_major_locator().set_params(integer=True)
-            if all_x:
-                lo_x, hi_x = min(all_x), max(all_x)
-                pad = max(0.5, 0.08 * (hi_x - lo_x))
-                ax.set_xlim(lo_x - pad, hi_x + pad)
-            if logy:
-                ax.autoscale_view()
-                y0, y1 = ax.get_ylim()
-                ax.set_ylim(y0, y1 * 1.6)  # head room for annotations
-            # The stopped markers on the curves; their reasons go in a legend under the panels.
-            top_tf = blended_transform_factory(ax.transData, ax.transAxes)
-            for learner, color, pts, stops in prepared:
-                for (ox, sec), reason in stops:
-                    if sec is None or not np.isfinite(sec) or (logy and sec <= 0):
-                        xy, tf = (ox, 0.92), top_tf
-                    else:
-                        xy, tf = (ox, sec), ax.transData
-                    ax.plot([xy[0]], [xy[1]], transform=tf, marker="x", color=color, markersize=9,
-                            markeredgewidth=2.2, linestyle="none", zorder=5, clip_on=False)
-        if prepared:
-            handles = [Line2D([], [], color=c, marker="o", markersize=4, label=l) for l, c, _, _ in prepared]
-            fig.legend(handles=handles, loc="outside right upper", frameon=False)
-            notes = [Line2D([], [], color=c, marker="x", linestyle="none", markersize=7, markeredgewidth=2,
-                            label=f"{learner} stopped after {ox:g}: {reason}")
-                     for learner, c, _, stops in prepared for (ox, _s), reason in stops]
-            if notes:
-                fig.legend(handles=notes, loc="outside lower center", ncols=2, frameon=False, fontsize=7.5)
-        fig.suptitle(title, fontsize=11)
-        _save(fig, path)
+                xy, tf = (ox, sec), ax.transData
+            ax.plot([xy[0]], [xy[1]], transform=tf, marker="x", color=color, markersize=9,
+                    markeredgewidth=2.2, linestyle="none", zorder=5, clip_on=False)
