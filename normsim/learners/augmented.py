@@ -482,6 +482,7 @@ class AugmentedLearner(Learner):
         "max_gib": "refuse transitions that need more memory (GiB)",
         "dtype": "float64 or float32 tensors",
     }
+    setting_bounds: ClassVar[dict[str, str]] = {"pseudo_count": "> 0", "max_states": ">= 1", "max_gib": "> 0"}
 
     def __init__(self, problem: LearningProblem, own: dict[str, Any], *, seed: int = 0, representation: str = "sparse",
                  pseudo_count: float = 1.0, max_states: int = DEFAULT_MAX_STATES,
@@ -638,6 +639,8 @@ class LinearContextRewardLearner(AugmentedLearner):
         "vi_max_iter": "most value-iteration steps per solve",
         "anderson": "Anderson (secant) memory of the value iteration (0: plain sweeps)",
     }
+    setting_bounds: ClassVar[dict[str, str]] = {"lr": "> 0", "l2": ">= 0", "vi_tol": "> 0", "vi_max_iter": ">= 1",
+                                                "anderson": ">= 0"}
 
     def __init__(self, problem: LearningProblem, own: dict[str, Any], *, seed: int = 0, lr: float = 0.05,
                  l2: float = 0.0, theta_init: float = 0.0, vi_tol: float = 1e-6, vi_max_iter: int = 1000,

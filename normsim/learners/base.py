@@ -40,6 +40,9 @@ class Learner(abc.ABC):
     # What each constructor keyword means, for `normsim learners NAME` (names, types and defaults come
     # from the signature: normsim.learners.settings); subclasses add theirs, merged over the bases.
     setting_help: ClassVar[dict[str, str]] = {}
+    # The numeric settings' bounds (``"> 0"``, ``">= 1"``: an operator and a number), checked before the
+    # learner is built and listed with the type; subclasses add theirs, merged over the bases.
+    setting_bounds: ClassVar[dict[str, str]] = {}
 
     @classmethod
     def settings(cls) -> list:

@@ -39,6 +39,7 @@ class BehaviouralCloning(Learner):
         "batch_size": "demonstration steps per minibatch",
         "state_encoding": "how the cell is fed: onehot, xy (scaled coordinates) or both",
     }
+    setting_bounds: ClassVar[dict[str, str]] = {"hidden": ">= 1", "lr": "> 0", "l2": ">= 0", "batch_size": ">= 1"}
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, hidden: tuple[int, ...] = (64, 64),
                  lr: float = 3e-3, l2: float = 1e-5, batch_size: int = 512, state_encoding: str = "both") -> None:

@@ -61,6 +61,8 @@ class BIRL(AugmentedLearner):
         "eval_tol": "tolerance of each policy evaluation (BiCGSTAB)",
         "max_policy_rounds": "most policy-iteration rounds per proposal",
     }
+    setting_bounds: ClassVar[dict[str, str]] = {"delta": "> 0", "r_max": "> 0", "prior_std": "> 0", "proposals_per_step": ">= 1",
+                                                "eval_tol": "> 0", "max_policy_rounds": ">= 1"}
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, delta: float = 0.5, r_max: float = 4.0,
                  prior: str = "uniform", prior_std: float = 2.0, estimate: str = "map", proposals_per_step: int = 1, init: str = "random",

@@ -147,6 +147,9 @@ class CNIRL(Learner):
         "batch_size": "demonstration steps per minibatch (null: the full batch)",
         "activation": "joint: one network over the whole context; per_entity: one per entity kind",
     }
+    setting_bounds: ClassVar[dict[str, str]] = {"lr_theta": "> 0", "lr_alpha": "> 0", "l2": ">= 0", "hidden": ">= 1",
+                                                "vi_tol": "> 0", "adjoint_tol": "> 0", "vi_max_iter": ">= 1",
+                                                "anderson": ">= 0"}
 
     def __init__(
         self,

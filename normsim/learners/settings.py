@@ -1,8 +1,9 @@
 """A learner's settings (its ``--hp`` names): read from the class, so plug-ins describe themselves too.
 
 The names, types and defaults are the keyword arguments of the learner's constructors (its own
-and its bases'), as Python declares them; the meanings are the class's ``setting_help`` (merged
-over its bases). ``normsim learners NAME`` prints them; ``unknown_setting`` words a typo.
+and its bases'), as Python declares them; the meanings are the class's ``setting_help`` and the
+bounds its ``setting_bounds`` (each merged over its bases). ``normsim learners NAME`` prints them;
+``unknown_setting`` words a typo.
 """
 from __future__ import annotations
 
@@ -20,13 +21,12 @@ class Setting:
     type: str  # as annotated (``float``, ``tuple[int, ...]``, ``int | None``); else the default's type
     default: Any
     meaning: str
+    bound: str = ""  # e.g. "> 0" (the class's setting_bounds); "" none declared
 
 
 def learner_settings(cls: type) -> list[Setting]:
     """Every setting of ``cls``: the class's own first, then those its bases add."""
-    help_texts: dict[str, str] = {}
-    for klass in reversed(cls.__mro__):
-        help_texts.update(getattr(klass, "__dict__", {}).get("setting_help", {}))
+    help_texts, bounds = _merged(cls, "setting_help"), _merged(cls, "setting_bounds")
     found: dict[str, Setting] = {}
     for klass in cls.__mro__:
         init = klass.__dict__.get("__init__")
@@ -38,8 +38,17 @@ def learner_settings(cls: type) -> list[Setting]:
             annotation = parameter.annotation
             kind = (annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))) \
                 if annotation is not inspect.Parameter.empty else type(parameter.default).__name__
-            found[parameter.name] = Setting(parameter.name, kind, parameter.default, help_texts.get(parameter.name, ""))
+            found[parameter.name] = Setting(parameter.name, kind, parameter.default, help_texts.get(parameter.name, ""),
+                                            bounds.get(parameter.name, ""))
     return list(found.values())
+
+
+def _merged(cls: type, table: str) -> dict[str, str]:
+    """The class attribute ``table`` (a dict) of ``cls`` merged over its bases' (the subclass wins)."""
+    merged: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        merged.update(getattr(klass, "__dict__", {}).get(table, {}))
+    return merged
 
 
 def unknown_setting(cls: type, names: Any) -> str | None:
@@ -67,7 +76,7 @@ def format_default(value: Any) -> str:
 
 def settings_table(cls: type) -> list[str]:
     """The lines of ``normsim learners NAME``: each setting's name, type, default and meaning."""
-    rows = [(s.name, s.type, format_default(s.default), s.meaning) for s in learner_settings(cls)]
+    rows = [(s.name, f"{s.type} {s.bound}".strip(), format_default(s.default), s.meaning) for s in learner_settings(cls)]
     if not rows:
         return [f"{cls.name}: no settings"]
     widths = [max(len(row[i]) for row in rows + [("setting", "type", "default", "")]) for i in range(3)]

@@ -1,12 +1,15 @@
 """Building a learner from its name and ``--hp`` settings, each checked before the learner is built."""
 from __future__ import annotations
 
+import operator
+import re
 from typing import Any, Callable
 
 import numpy as np
 
 from normsim.errors import CheckpointError, NormsimError
 from normsim.learners import Learner, get_learner
+from normsim.learners.settings import Setting, learner_settings, unknown_setting
 from normsim.worlds import World
 
 MAX_NETWORK_GIB = 2.0  # a learner's networks with their gradients and optimiser state, estimated before one is built
@@ -20,8 +23,6 @@ def build_learner(world: World, name: str, seed: int, hyperparameters: dict[str,
             return NormsimError(message, field=f"--{'learner' if field == 'learner' else 'hp'}")
         return CheckpointError(message, file=source, field=field)
 
-    from normsim.learners.settings import unknown_setting
-
     try:
         cls = get_learner(name)
     except ValueError as error:
@@ -34,7 +35,8 @@ def build_learner(world: World, name: str, seed: int, hyperparameters: dict[str,
     refused = check_learner_settings(name, hyperparameters, fail)
     if refused is not None:
         raise refused
-    hidden = hyperparameters.get("hidden", _defaults(cls).get("hidden"))
+    settings = _settings(cls)
+    hidden = hyperparameters.get("hidden", settings["hidden"].default if "hidden" in settings else None)
     if isinstance(hidden, (list, tuple)) and hidden:
         gib = network_gib(world.problem(), [int(h) for h in hidden])
         if gib > MAX_NETWORK_GIB:
@@ -55,11 +57,18 @@ def check_learner_settings(name: str, hyperparameters: dict[str, Any],
         cls = get_learner(name)
     except ValueError as error:
         return fail("learner", str(error))
-    defaults = _defaults(cls)
+    refused = settings_problem(cls, hyperparameters)
+    return fail("hyperparameters", f"{name}: {refused[0]}: {refused[1]}") if refused else None
+
+
+def settings_problem(cls: type, hyperparameters: dict[str, Any]) -> tuple[str, str] | None:
+    """The first setting of ``cls`` that ``hyperparameters`` give a value it does not take, and why; or None
+    (names it does not declare are ``unknown_setting``'s to word)."""
+    settings = _settings(cls)
     for key, value in hyperparameters.items():
-        problem = _hyperparameter_problem(key, value, defaults[key]) if key in defaults else None
+        problem = _hyperparameter_problem(value, settings[key]) if key in settings else None
         if problem:
-            return fail("hyperparameters", f"{name}: {key}: {problem}")
+            return key, problem
     return None
 
 
@@ -73,34 +82,37 @@ def network_gib(problem: Any, hidden: list[int]) -> float:
     return 4 * 8 * parameters / 2**30
 
 
-# Hyperparameters are checked against the type of their default in the learner's constructor,
-# and these ranges by name (a learner would otherwise fail deep inside training, or not at all).
-_POSITIVE = ("lr", "tol", "delta", "r_max", "std", "pseudo_count", "max_gib")  # name starts or ends so: > 0
-_AT_LEAST_ONE = ("iter", "size", "states", "step", "rounds", "hidden")  # integers >= 1
-_NON_NEGATIVE = ("l2", "anderson", "pseudo_count")
+# Hyperparameters are checked against the type of their default in the learner's constructor, and
+# against the bounds the class declares (``setting_bounds``): a learner would otherwise fail deep
+# inside training, or not at all.
+_BOUND = re.compile(r"(>=|<=|>|<)\s*(-?[0-9.]+(?:e-?[0-9]+)?)")
+_HOLDS = {">": operator.gt, ">=": operator.ge, "<": operator.lt, "<=": operator.le}
 
 
-def _defaults(cls: type) -> dict[str, Any]:
-    """Every setting of the learner (its constructors' keywords) with its default."""
-    from normsim.learners.settings import learner_settings
-
-    return {setting.name: setting.default for setting in learner_settings(cls)}
+def _settings(cls: type) -> dict[str, Setting]:
+    """Every setting of the learner (its constructors' keywords), by name."""
+    return {setting.name: setting for setting in learner_settings(cls)}
 
 
-def _hyperparameter_problem(key: str, value: Any, default: Any) -> str | None:
-    """Why ``value`` is no valid ``key`` (whose default is ``default``), or None."""
+def _bound_problem(bound: str, x: float) -> str | None:
+    """``must be > 0, got -1`` where ``x`` is outside ``bound`` (an operator and a number), else None."""
+    found = _BOUND.fullmatch(bound.strip())
+    if found is None:
+        raise ValueError(f"a setting's bound must be an operator (>, >=, <, <=) and a number, got {bound!r}")
+    op, limit = found[1], float(found[2])
+    return None if _HOLDS[op](x, limit) else f"must be {op} {found[2]}, got {x}"
+
+
+def _hyperparameter_problem(value: Any, setting: Setting) -> str | None:
+    """Why ``value`` is no valid value of ``setting`` (by its default's type and its declared bound), or None."""
+    default = setting.default
+
     def number_problem(x: Any, integer: bool) -> str | None:
         if isinstance(x, bool) or not isinstance(x, (int, float)) or (integer and not isinstance(x, int)):
             return f"must be {'an integer' if integer else 'a number'}, got {str(x)[:40]!r}"
         if not np.isfinite(x):
             return f"must be finite, got {x}"
-        if any(key.startswith(w) or key.endswith(w) for w in _AT_LEAST_ONE) and integer and x < 1:
-            return f"must be >= 1, got {x}"
-        if any(key.startswith(w) or key.endswith(w) for w in _POSITIVE) and x <= 0:
-            return f"must be > 0, got {x}"
-        if key in _NON_NEGATIVE and x < 0:
-            return f"must be >= 0, got {x}"
-        return None
+        return _bound_problem(setting.bound, x) if setting.bound else None
 
     if default == "auto":  # a setting chosen by the world's shape, or given: the learner checks which values it takes
         return None
