@@ -7,7 +7,7 @@ from pathlib import Path
 
 from normsim.evaluation.rollout import rollout
 from normsim.training import evaluation
-from normsim.training.evaluation import EXPERT_RATES_KEPT, expert_rates
+from normsim.training.evaluation import expert_rates
 from normsim.worlds import make_world
 from small_world import ROOT, write_small_party
 
@@ -39,13 +39,14 @@ def test_expert_rates_follow_the_norm_file_content(tmp_path):
     assert after["help_rate"] < before["help_rate"]
 
 
-def test_expert_rates_keep_a_bounded_number(tmp_path):
+def test_expert_rates_keep_a_bounded_number(tmp_path, monkeypatch):
+    monkeypatch.setattr(evaluation, "EXPERT_RATES_KEPT", 3)
     world = make_world(str(write_small_party(tmp_path)))
-    for seed in range(EXPERT_RATES_KEPT + 3):
+    for seed in range(5):
         expert_rates(world, episodes=1, seed=seed)
-    assert len(evaluation._EXPERT_RATES) == EXPERT_RATES_KEPT
-    newest = next(reversed(evaluation._EXPERT_RATES))
-    assert newest[2:] == (1, EXPERT_RATES_KEPT + 2)
+    expert_rates(world, episodes=1, seed=2)  # a hit: the newest now, so seed 3 is the next to go
+    expert_rates(world, episodes=1, seed=5)
+    assert [key[2:] for key in evaluation._EXPERT_RATES] == [(1, 4), (1, 2), (1, 5)]
 
 
 def test_the_package_is_split_by_concern():

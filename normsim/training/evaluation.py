@@ -24,7 +24,7 @@ def evaluate_policy(world: World, policy: Any, episodes: int, seed: int, progres
 
 # The expert's rates on the evaluation episodes, the same at every evaluation of a run and across the
 # runs of a sweep: kept for the last EXPERT_RATES_KEPT (world, episodes, seed), oldest dropped first.
-EXPERT_RATES_KEPT = 32
+EXPERT_RATES_KEPT = 128  # a few kB each
 _EXPERT_RATES: OrderedDict[tuple[str, str, int, int], dict[str, Any]] = OrderedDict()
 
 
