@@ -19,11 +19,6 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "demos" / "party_2_
 HEADER = "episode,t,x,y,action,guest[0].wants,guest[1].wants"
 
 
-@pytest.fixture(scope="module")
-def party():
-    return make_world("cocktail_party", objects=2)
-
-
 def run(capsys, *argv: str) -> tuple[int, str, str]:
     code = main(list(argv))
     captured = capsys.readouterr()

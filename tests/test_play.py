@@ -26,11 +26,6 @@ from play_plan import VIOLATION, violating_plan
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def party():
-    return make_world("cocktail_party", objects=2)
-
-
 def test_a_session_is_a_rollout_with_the_actions_pressed(party, tmp_path):
     """Fed the expert's actions, a session records what `rollout` records: same worlds, statuses, counts."""
     expert = rollout(party, episodes=3, seed=5, record=True).demos
