@@ -147,6 +147,9 @@ class CNIRL(Learner):
         "batch_size": "demonstration steps per minibatch (null: the full batch)",
         "activation": "joint: one network over the whole context; per_entity: one per entity kind",
     }
+    setting_bounds: ClassVar[dict[str, str]] = {"lr_theta": "> 0", "lr_alpha": "> 0", "l2": ">= 0", "hidden": ">= 1",
+                                                "vi_tol": "> 0", "adjoint_tol": "> 0", "vi_max_iter": ">= 1",
+                                                "anderson": ">= 0"}
 
     def __init__(
         self,
@@ -216,6 +219,10 @@ class CNIRL(Learner):
             {"params": [self.theta], "lr": float(lr_theta)},
             {"params": list(self.alpha.parameters()), "lr": float(lr_alpha)},
         ], fused=True)  # one kernel for all parameters: 3x faster than the per-tensor loop on these small tensors
+        self._init_state(problem, mask)
+
+    def _init_state(self, problem: LearningProblem, mask: np.ndarray) -> None:
+        """What the steps fill in: the input normaliser, warm starts, caches and the demonstrations' rows."""
         self._input_mean = torch.zeros(problem.activation_size, dtype=self.dtype)
         self._input_std = torch.ones(problem.activation_size, dtype=self.dtype)
         self._normaliser_fitted = False
