@@ -28,6 +28,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 HELP_RATIO, AVOID_MARGIN = 0.9, 0.05
 SHAPING = True  # --shaping
+OBS = "onehot"  # --obs
+SCALE = None  # --potential-scale
 
 
 def parse() -> argparse.Namespace:
@@ -36,12 +38,18 @@ def parse() -> argparse.Namespace:
     p.add_argument("--objects", type=int, default=5)
     p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
     p.add_argument("--timesteps", type=int, default=200_000, help="environment steps of deep-RL training")
+    p.add_argument("--net", default="64,64", help="hidden layer sizes of the policy and value networks")
     p.add_argument("--demos", type=int, default=200, help="expert demonstration episodes for CNIRL")
     p.add_argument("--iterations", type=int, default=300, help="CNIRL iterations")
     p.add_argument("--episodes", type=int, default=200, help="held-out episodes judged by ComplianceWrapper")
     p.add_argument("--seed", type=int, default=0, help="demonstrations, CNIRL and the deep-RL run")
     p.add_argument("--shaping", choices=["on", "off"], default="on",
                    help="add the learned model's own value as a potential (LearnedReward(shaping=True))")
+    p.add_argument("--potential-scale", type=float, default=None,
+                   help="the potential's factor (default 1 - gamma: the model's per-step value, see LearnedReward)")
+    p.add_argument("--obs", choices=["onehot", "xy"], default="onehot",
+                   help="the robot's cell as a one-hot (normsim.gym.CellOneHot) or as x, y rescaled to [-1, 1]")
+    p.add_argument("--model", default="", help="an existing CNIRL model folder to use instead of training one")
     p.add_argument("--eval-seed", type=int, default=1, help="the held-out episodes' seed stream")
     p.add_argument("--out", default="runs/deep_rl", help="folder for the CNIRL model and the deep-RL policy")
     p.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "deep_rl.json"),
@@ -54,6 +62,8 @@ def learn_the_norm(world, out: Path, args) -> Path:
     from normsim.evaluation.rollout import rollout
     from normsim.training import TrainConfig, train
 
+    if args.model:
+        return Path(args.model)
     model = out / "cnirl"
     demos = rollout(world, episodes=args.demos, seed=args.seed, record=True, progress=True).demos
     train(world, demos, model, TrainConfig(iterations=args.iterations, seed=args.seed), if_exists="overwrite")
@@ -61,12 +71,14 @@ def learn_the_norm(world, out: Path, args) -> Path:
 
 
 def make_training_env(world, model: Path):
-    """The robot env on the learned reward, observations rescaled to [-1, 1] (the cell is 0..14)."""
+    """The robot env on the learned reward, its cell one-hot (or x, y rescaled to [-1, 1])."""
     from gymnasium.wrappers import RescaleObservation
 
-    from normsim.gym import LearnedReward, RobotEnv
+    from normsim.gym import CellOneHot, LearnedReward, RobotEnv
 
-    env = RescaleObservation(LearnedReward(RobotEnv(world), model, shaping=SHAPING), -1.0, 1.0)
+    learned = LearnedReward(RobotEnv(world), model, shaping=SHAPING,
+                            potential_scale=1.0 - world.scenario.gamma if SCALE is None else SCALE)
+    env = CellOneHot(learned) if OBS == "onehot" else RescaleObservation(learned, -1.0, 1.0)
     env.model_folder = model
     return env
 
@@ -75,14 +87,15 @@ def train_agent(env, args):
     from stable_baselines3 import DQN, PPO
 
     gamma = env.unwrapped.world.scenario.gamma  # the discount the norm was learned under
+    net = [int(size) for size in args.net.split(",")]
     if args.algo == "ppo":
         from stable_baselines3.common.env_util import make_vec_env
 
         envs = make_vec_env(lambda: make_training_env(env.unwrapped.world, env.model_folder), n_envs=8, seed=args.seed)
         agent = PPO("MlpPolicy", envs, gamma=gamma, n_steps=256, batch_size=256, ent_coef=0.01, seed=args.seed,
-                    device="cpu", verbose=0)
+                    policy_kwargs={"net_arch": net}, device="cpu", verbose=0)
     else:
-        agent = DQN("MlpPolicy", env, gamma=gamma, learning_starts=5_000, buffer_size=100_000, exploration_fraction=0.3,
+        agent = DQN("MlpPolicy", env, gamma=gamma, policy_kwargs={"net_arch": net}, learning_starts=5_000, buffer_size=100_000, exploration_fraction=0.3,
                     target_update_interval=2_000, seed=args.seed, device="cpu", verbose=0)
     started = time.perf_counter()
     agent.learn(total_timesteps=args.timesteps, progress_bar=False)
@@ -124,9 +137,9 @@ def judge(world, robot, episodes: int, seed: int) -> dict[str, float]:
 
 
 def main() -> int:
-    global SHAPING
+    global SHAPING, OBS, SCALE
     args = parse()
-    SHAPING = args.shaping == "on"
+    SHAPING, OBS, SCALE = args.shaping == "on", args.obs, args.potential_scale
     os.environ.setdefault("NORMSIM_THREADS", "1")
     import torch
 
@@ -144,7 +157,7 @@ def main() -> int:
     agent.save(out / args.algo)
     print(f"    trained in {seconds:.1f} s")
     print(f"3/3 ComplianceWrapper on {args.episodes} held-out episodes (seed {args.eval_seed})")
-    scale = env.observation  # RescaleObservation's map, the one the agent was trained on
+    scale = env.observation  # the observation map the agent was trained on (CellOneHot's or RescaleObservation's)
     deep = judge(world, _Robot(lambda _, obs: agent.predict(scale(obs["observation"]), deterministic=True)[0]),
                  args.episodes, args.eval_seed)
     expert = NormExpert(world)
@@ -157,7 +170,7 @@ def main() -> int:
           f"avoid failure <= expert + {AVOID_MARGIN} ({'met' if passed['avoid_failure'] else 'NOT met'})")
     row = {"command": "python examples/deep_rl.py " + " ".join(sys.argv[1:]), "scenario": args.scenario,
            "objects": args.objects, "algo": args.algo, "timesteps": args.timesteps, "seed": args.seed,
-           "shaping": args.shaping,
+           "shaping": args.shaping, "potential_scale": args.potential_scale, "obs": args.obs, "net": args.net,
            "demos": args.demos, "cnirl_iterations": args.iterations, "episodes": args.episodes,
            "eval_seed": args.eval_seed, "deep_rl": deep, "expert": expert_rates, "passed": passed,
            "train_seconds": round(seconds, 1), "machine": f"{platform.machine()}, {os.cpu_count()} cores",

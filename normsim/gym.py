@@ -112,13 +112,21 @@ class LearnedReward(gymnasium.Wrapper):
     (party, 5 guests: help 0.011 against the expert's 0.985). ``info["learned_reward"]`` holds the
     step's reward too; the domain's stays in ``info["domain_reward"]``.
 
-    ``shaping=True`` adds the potential-based term ``gamma Phi(s', c') - Phi(s, c)`` (Ng, Harada &
-    Russell 1999: it leaves the optimal policies as they are), with ``Phi(s, c) = max_a Qbar(s, a | c)``
-    the learned model's own value (0 once the episode has terminated). It turns the learned reward,
-    paid only at the cells the norms name, into a signal at every step, all of it from the model.
+    ``shaping=True`` adds the potential-based term ``gamma Phi(s', c') - Phi(s, c)`` with the scenario's
+    gamma (Ng, Harada & Russell 1999: any potential of the state leaves the optimal policies as they
+    are, for an agent that discounts by the same gamma), ``Phi = 0`` once the episode has terminated,
+    and ``Phi(s, c) = potential_scale * max_a Qbar(s, a | c)``: the learned model's own value on the
+    context of that step. It turns the learned reward, paid only at the cells the norms name, into a
+    signal at every step, all of it from the model. The scale defaults to ``1 - gamma``, the value per
+    step: the planner's model keeps a context for ever and its goal absorbing, so a cell's reward is
+    earned there every step (values near ``R / (1 - gamma)``, 20x at gamma 0.95), while this env pays
+    it once (serving a guest ends its wish, the goal ends the episode). Unscaled, Phi's fall on serving
+    made the serving step pay about -20 against -1.5 for any other move (party, 5 guests, 20 expert
+    episodes), and PPO learned to serve nobody and to keep off the goal.
     """
 
-    def __init__(self, env: gymnasium.Env, model: str | Path | Any, shaping: bool = False) -> None:
+    def __init__(self, env: gymnasium.Env, model: str | Path | Any, shaping: bool = False,
+                 potential_scale: float | None = None) -> None:
         super().__init__(env)
         inner = env.unwrapped
         if not isinstance(inner, RobotEnv):
@@ -136,6 +144,10 @@ class LearnedReward(gymnasium.Wrapper):
         self._cache: dict[bytes, np.ndarray] = {}
         self._acting: tuple[int, np.ndarray] | None = None
         self.shaping = bool(shaping)
+        gamma = inner.world.scenario.gamma
+        self.potential_scale = 1.0 - gamma if potential_scale is None else float(potential_scale)
+        if not np.isfinite(self.potential_scale):
+            raise ValueError(f"potential_scale must be a finite number, not {potential_scale!r}")
         if self.shaping:
             q_values = getattr(model, "_current_q", None)
             if q_values is None:
@@ -165,7 +177,7 @@ class LearnedReward(gymnasium.Wrapper):
         return float(self.activations_on(context)[state] @ self.reward_maps[:, reached])
 
     def potential(self, state: int, context: np.ndarray) -> float:
-        """``Phi(s, c) = max_a sum_k alpha_k(s, c) Q_k(s, a)`` over the valid actions (per context, remembered)."""
+        """``Phi(s, c) = potential_scale * max_a sum_k alpha_k(s, c) Q_k(s, a)`` over the valid actions (per context, remembered)."""
         key = np.asarray(context, np.float32).tobytes()
         phi = self._potentials.get(key)
         if phi is None:
@@ -173,7 +185,7 @@ class LearnedReward(gymnasium.Wrapper):
             phi = np.where(self.valid, mixed, -np.inf).max(1)
             if len(self._potentials) < _CACHE_LIMIT:
                 self._potentials[key] = phi
-        return float(phi[state])
+        return self.potential_scale * float(phi[state])
 
     def activations_on(self, context: np.ndarray) -> np.ndarray:
         """``[S, K+1]``: the activation of every cell on ``context``, one batched forward pass per context
@@ -187,6 +199,32 @@ class LearnedReward(gymnasium.Wrapper):
             if len(self._cache) < _CACHE_LIMIT:
                 self._cache[key] = alpha
         return alpha
+
+
+class CellOneHot(gymnasium.ObservationWrapper):
+    """``[x, y, context...]`` -> ``[one-hot of the robot's cell (S), context...]``, ``Box(float32, [S + C])``.
+
+    A network reads a cell as one input of its own: from ``x, y`` an MLP has to carve every guest's
+    cell out of two numbers, and PPO on the party's learned reward did not find the guests that way.
+    ``observation(obs)`` also maps a PettingZoo robot observation's ``"observation"`` entry.
+    """
+
+    def __init__(self, env: gymnasium.Env) -> None:
+        super().__init__(env)
+        cells = np.asarray(env.unwrapped.world.mdp.cells, np.int64)
+        self._cell_index = np.full(tuple(cells.max(0) + 1), -1, np.int64)
+        self._cell_index[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
+        self.n_cells = len(cells)
+        inner = env.observation_space
+        self.observation_space = spaces.Box(np.concatenate([np.zeros(self.n_cells, np.float32), inner.low[2:]]),
+                                            np.concatenate([np.ones(self.n_cells, np.float32), inner.high[2:]]),
+                                            dtype=np.float32)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        encoded = np.zeros(self.observation_space.shape, np.float32)
+        encoded[self._cell_index[int(observation[0]), int(observation[1])]] = 1.0
+        encoded[self.n_cells:] = observation[2:]
+        return encoded
 
 
 def env_id(scenario: str) -> str:
@@ -213,4 +251,4 @@ def register_envs() -> list[str]:
 
 ENV_IDS = register_envs()
 
-__all__ = ["ENV_IDS", "LearnedReward", "RobotEnv", "env_id", "register_envs"]
+__all__ = ["CellOneHot", "ENV_IDS", "LearnedReward", "RobotEnv", "env_id", "register_envs"]

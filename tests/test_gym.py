@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import normsim.gym as normsim_gym
 from normsim.evaluation.rollout import episode_seed, rollout
-from normsim.gym import LearnedReward, RobotEnv, env_id
+from normsim.gym import CellOneHot, LearnedReward, RobotEnv, env_id
 from normsim.worlds import make_world
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,6 +39,21 @@ def test_gymnasium_make_builds_each_id_with_its_objects(scenario):
     assert env.observation_space.contains(observation)
     assert np.array_equal(observation[2:], info["context"]) and info["action_mask"].dtype == bool
     assert tuple(observation[:2]) == tuple(world.mdp.cells[info["state"]])
+
+
+@pytest.mark.parametrize("scenario", SHIPPED)
+def test_cell_one_hot_marks_the_robots_cell_and_keeps_the_context(scenario):
+    env = CellOneHot(RobotEnv(scenario, objects=2))
+    check_env(env, skip_render_check=True)
+    n_cells, context_size = env.unwrapped.world.mdp.n_states, env.unwrapped.world.context_size
+    assert env.observation_space.shape == (n_cells + context_size,)
+    observation, info = env.reset(seed=1)
+    for action in [0, 2, 1, 3, 0]:
+        assert np.flatnonzero(observation[:n_cells]).tolist() == [info["state"]]
+        assert np.array_equal(observation[n_cells:], info["context"])
+        observation, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
 
 
 def test_the_party_at_five_guests():
@@ -107,19 +122,22 @@ def test_learned_reward_loads_a_model_folder(tmp_path):
     assert np.isfinite(reward)
 
 
-def test_shaping_adds_the_models_own_value_as_a_potential():
+@pytest.mark.parametrize("scale", [None, 1.0])
+def test_shaping_adds_the_models_own_value_as_a_potential(scale):
+    """gamma Phi(s', c') - Phi(s, c), Phi = scale x the model's value on that step's context; scale 1 - gamma unless given."""
     import torch
 
     inner = RobotEnv("cocktail_party", objects=2)
     fake = _Learned(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.context_size)
     q_maps = np.random.default_rng(0).normal(size=(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.mdp.n_actions))
     fake._current_q = lambda: torch.as_tensor(q_maps)
-    plain, shaped = LearnedReward(RobotEnv(inner.world), fake), LearnedReward(inner, fake, shaping=True)
+    plain, shaped = LearnedReward(RobotEnv(inner.world), fake), LearnedReward(inner, fake, shaping=True, potential_scale=scale)
     gamma, valid = inner.world.scenario.gamma, inner.world.mdp.valid
+    factor = 1.0 - gamma if scale is None else scale
 
     def phi(state, context):
         alpha = fake.activations(np.arange(len(valid)), np.broadcast_to(context, (len(valid), len(context))))
-        return np.where(valid, np.einsum("sk,ksa->sa", alpha, q_maps), -np.inf).max(1)[state]
+        return factor * np.where(valid, np.einsum("sk,ksa->sa", alpha, q_maps), -np.inf).max(1)[state]
 
     _, info = shaped.reset(seed=4)
     plain.reset(seed=4)
@@ -128,3 +146,23 @@ def test_shaping_adds_the_models_own_value_as_a_potential():
         _, reward, terminated, _, info = shaped.step(action)
         _, base, *_ = plain.step(action)
         assert reward == pytest.approx(base + gamma * phi(info["state"], info["context"]) - phi(state, context))
+
+
+def test_shaping_potential_is_zero_once_the_episode_terminates():
+    """The step onto the terminal goal earns the learned reward minus Phi(s, c): no value beyond the end."""
+    import torch
+
+    inner = RobotEnv("cocktail_party", objects=2)
+    fake = _Learned(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.context_size)
+    fake._current_q = lambda: torch.ones(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.mdp.n_actions)
+    plain, shaped = LearnedReward(RobotEnv(inner.world), fake), LearnedReward(inner, fake, shaping=True, potential_scale=2.0)
+    gamma = inner.world.scenario.gamma
+    _, info = shaped.reset(seed=0)
+    plain.reset(seed=0)
+    terminated = False
+    for action in [0] * 10 + [2] * 14:  # right to x = 14, then up to the kitchen at (14, 14)
+        _, reward, terminated, truncated, info = shaped.step(action)
+        _, base, *_ = plain.step(action)
+        assert not truncated
+        assert reward == pytest.approx(base + (0.0 if terminated else gamma * 2.0) - 2.0)  # Phi = 2 x max Q = 2
+    assert terminated
