@@ -27,9 +27,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 HELP_RATIO, AVOID_MARGIN = 0.9, 0.05
-SHAPING = True  # --shaping
-OBS = "onehot"  # --obs
-SCALE = None  # --potential-scale
 
 
 def parse() -> argparse.Namespace:
@@ -37,7 +34,12 @@ def parse() -> argparse.Namespace:
     p.add_argument("--scenario", default="cocktail_party")
     p.add_argument("--objects", type=int, default=5)
     p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
-    p.add_argument("--timesteps", type=int, default=200_000, help="environment steps of deep-RL training")
+    p.add_argument("--timesteps", type=int, default=300_000, help="environment steps of deep-RL training")
+    p.add_argument("--gamma", type=float, default=None, help="the agent's discount (and the shaping's); default the scenario's")
+    p.add_argument("--ent-coef", type=float, default=0.01, help="PPO's entropy bonus")
+    p.add_argument("--n-steps", type=int, default=256, help="PPO's steps per env (8 envs) between updates")
+    p.add_argument("--batch-size", type=int, default=256, help="PPO's minibatch")
+    p.add_argument("--gae-lambda", type=float, default=0.95, help="PPO's GAE lambda")
     p.add_argument("--net", default="64,64", help="hidden layer sizes of the policy and value networks")
     p.add_argument("--demos", type=int, default=200, help="expert demonstration episodes for CNIRL")
     p.add_argument("--iterations", type=int, default=300, help="CNIRL iterations")
@@ -46,9 +48,10 @@ def parse() -> argparse.Namespace:
     p.add_argument("--shaping", choices=["on", "off"], default="on",
                    help="add the learned model's own value as a potential (LearnedReward(shaping=True))")
     p.add_argument("--potential-scale", type=float, default=None,
-                   help="the potential's factor (default 1 - gamma: the model's per-step value, see LearnedReward)")
-    p.add_argument("--obs", choices=["onehot", "xy"], default="onehot",
-                   help="the robot's cell as a one-hot (normsim.gym.CellOneHot) or as x, y rescaled to [-1, 1]")
+                   help="the potential's factor (default 1 - the scenario's gamma: the model's value per step, see LearnedReward)")
+    p.add_argument("--obs", choices=["onehot", "thermometer", "xy"], default="onehot",
+                   help="the robot's cell one-hot (normsim.gym.CellOneHot), a thermometer code of x and y "
+                        "(CellThermometer) or x, y rescaled to [-1, 1]")
     p.add_argument("--model", default="", help="an existing CNIRL model folder to use instead of training one")
     p.add_argument("--eval-seed", type=int, default=1, help="the held-out episodes' seed stream")
     p.add_argument("--out", default="runs/deep_rl", help="folder for the CNIRL model and the deep-RL policy")
@@ -70,33 +73,34 @@ def learn_the_norm(world, out: Path, args) -> Path:
     return model
 
 
-def make_training_env(world, model: Path):
-    """The robot env on the learned reward, its cell one-hot (or x, y rescaled to [-1, 1])."""
+def make_training_env(world, model: Path, args):
+    """The robot env on the learned reward, its cell encoded as ``--obs`` says."""
     from gymnasium.wrappers import RescaleObservation
 
-    from normsim.gym import CellOneHot, LearnedReward, RobotEnv
+    from normsim.gym import CellOneHot, CellThermometer, LearnedReward, RobotEnv
 
-    learned = LearnedReward(RobotEnv(world), model, shaping=SHAPING,
-                            potential_scale=1.0 - world.scenario.gamma if SCALE is None else SCALE)
-    env = CellOneHot(learned) if OBS == "onehot" else RescaleObservation(learned, -1.0, 1.0)
-    env.model_folder = model
-    return env
+    learned = LearnedReward(RobotEnv(world), model, shaping=args.shaping == "on", potential_scale=args.potential_scale,
+                            gamma=args.gamma)
+    encodings = {"thermometer": CellThermometer, "onehot": CellOneHot, "xy": lambda env: RescaleObservation(env, -1.0, 1.0)}
+    return encodings[args.obs](learned)
 
 
-def train_agent(env, args):
+def train_agent(env, model: Path, args):
     from stable_baselines3 import DQN, PPO
 
-    gamma = env.unwrapped.world.scenario.gamma  # the discount the norm was learned under
+    gamma = env.unwrapped.world.scenario.gamma if args.gamma is None else args.gamma  # the shaping's too
     net = [int(size) for size in args.net.split(",")]
     if args.algo == "ppo":
         from stable_baselines3.common.env_util import make_vec_env
 
-        envs = make_vec_env(lambda: make_training_env(env.unwrapped.world, env.model_folder), n_envs=8, seed=args.seed)
-        agent = PPO("MlpPolicy", envs, gamma=gamma, n_steps=256, batch_size=256, ent_coef=0.01, seed=args.seed,
-                    policy_kwargs={"net_arch": net}, device="cpu", verbose=0)
+        envs = make_vec_env(lambda: make_training_env(env.unwrapped.world, model, args), n_envs=8, seed=args.seed)
+        agent = PPO("MlpPolicy", envs, gamma=gamma, n_steps=args.n_steps, batch_size=args.batch_size,
+                    gae_lambda=args.gae_lambda, ent_coef=args.ent_coef, policy_kwargs={"net_arch": net}, seed=args.seed,
+                    device="cpu", verbose=0)
     else:
-        agent = DQN("MlpPolicy", env, gamma=gamma, policy_kwargs={"net_arch": net}, learning_starts=5_000, buffer_size=100_000, exploration_fraction=0.3,
-                    target_update_interval=2_000, seed=args.seed, device="cpu", verbose=0)
+        agent = DQN("MlpPolicy", env, gamma=gamma, policy_kwargs={"net_arch": net}, learning_starts=5_000,
+                    buffer_size=100_000, exploration_fraction=0.3, target_update_interval=2_000, seed=args.seed,
+                    device="cpu", verbose=0)
     started = time.perf_counter()
     agent.learn(total_timesteps=args.timesteps, progress_bar=False)
     return agent, time.perf_counter() - started
@@ -137,9 +141,7 @@ def judge(world, robot, episodes: int, seed: int) -> dict[str, float]:
 
 
 def main() -> int:
-    global SHAPING, OBS, SCALE
     args = parse()
-    SHAPING, OBS, SCALE = args.shaping == "on", args.obs, args.potential_scale
     os.environ.setdefault("NORMSIM_THREADS", "1")
     import torch
 
@@ -152,8 +154,8 @@ def main() -> int:
     print(f"1/3 CNIRL on {args.demos} expert demonstrations of {args.scenario} ({args.objects} objects)")
     model = learn_the_norm(world, out, args)
     print(f"2/3 {args.algo.upper()} for {args.timesteps} steps on the learned reward of {model}")
-    env = make_training_env(world, model)
-    agent, seconds = train_agent(env, args)
+    env = make_training_env(world, model, args)
+    agent, seconds = train_agent(env, model, args)
     agent.save(out / args.algo)
     print(f"    trained in {seconds:.1f} s")
     print(f"3/3 ComplianceWrapper on {args.episodes} held-out episodes (seed {args.eval_seed})")
@@ -171,6 +173,8 @@ def main() -> int:
     row = {"command": "python examples/deep_rl.py " + " ".join(sys.argv[1:]), "scenario": args.scenario,
            "objects": args.objects, "algo": args.algo, "timesteps": args.timesteps, "seed": args.seed,
            "shaping": args.shaping, "potential_scale": args.potential_scale, "obs": args.obs, "net": args.net,
+           "gamma": args.gamma, "ent_coef": args.ent_coef, "n_steps": args.n_steps, "batch_size": args.batch_size,
+           "gae_lambda": args.gae_lambda,
            "demos": args.demos, "cnirl_iterations": args.iterations, "episodes": args.episodes,
            "eval_seed": args.eval_seed, "deep_rl": deep, "expert": expert_rates, "passed": passed,
            "train_seconds": round(seconds, 1), "machine": f"{platform.machine()}, {os.cpu_count()} cores",

@@ -126,7 +126,7 @@ class LearnedReward(gymnasium.Wrapper):
     """
 
     def __init__(self, env: gymnasium.Env, model: str | Path | Any, shaping: bool = False,
-                 potential_scale: float | None = None) -> None:
+                 potential_scale: float | None = None, gamma: float | None = None) -> None:
         super().__init__(env)
         inner = env.unwrapped
         if not isinstance(inner, RobotEnv):
@@ -144,10 +144,13 @@ class LearnedReward(gymnasium.Wrapper):
         self._cache: dict[bytes, np.ndarray] = {}
         self._acting: tuple[int, np.ndarray] | None = None
         self.shaping = bool(shaping)
-        gamma = inner.world.scenario.gamma
-        self.potential_scale = 1.0 - gamma if potential_scale is None else float(potential_scale)
+        planner_gamma = inner.world.scenario.gamma
+        self.potential_scale = 1.0 - planner_gamma if potential_scale is None else float(potential_scale)
+        self.gamma = planner_gamma if gamma is None else float(gamma)
         if not np.isfinite(self.potential_scale):
             raise ValueError(f"potential_scale must be a finite number, not {potential_scale!r}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], not {gamma!r}")
         if self.shaping:
             q_values = getattr(model, "_current_q", None)
             if q_values is None:
@@ -167,7 +170,7 @@ class LearnedReward(gymnasium.Wrapper):
         reward = self.learned_reward(state, context, info["state"])
         if self.shaping:
             after = 0.0 if terminated else self.potential(info["state"], info["context"])
-            reward += self.env.unwrapped.world.scenario.gamma * after - self.potential(state, context)
+            reward += self.gamma * after - self.potential(state, context)
         info["learned_reward"] = reward
         self._acting = (info["state"], info["context"])
         return observation, reward, terminated, truncated, info
@@ -227,6 +230,30 @@ class CellOneHot(gymnasium.ObservationWrapper):
         return encoded
 
 
+class CellThermometer(gymnasium.ObservationWrapper):
+    """``[x, y, context...]`` -> ``[x >= 1, ..., x >= W-1, y >= 1, ..., y >= H-1, context...]`` (0/1),
+    ``Box(float32, [W - 1 + H - 1 + C])``: a thermometer code of each coordinate.
+
+    "Left of column k" is then one input, so a unit of an MLP reads "this guest lies to my right"
+    from one weight, and what it learns in one cell carries to its neighbours (a one-hot cell
+    carries nothing). ``observation(obs)`` also maps a PettingZoo robot observation's ``"observation"``.
+    """
+
+    def __init__(self, env: gymnasium.Env) -> None:
+        super().__init__(env)
+        cells = np.asarray(env.unwrapped.world.mdp.cells, np.int64)
+        self._steps = [np.arange(1, size, dtype=np.float32) for size in cells.max(0) + 1]  # thresholds per axis
+        n_code = sum(len(steps) for steps in self._steps)
+        inner = env.observation_space
+        self.observation_space = spaces.Box(np.concatenate([np.zeros(n_code, np.float32), inner.low[2:]]),
+                                            np.concatenate([np.ones(n_code, np.float32), inner.high[2:]]),
+                                            dtype=np.float32)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        codes = [(observation[axis] >= steps).astype(np.float32) for axis, steps in enumerate(self._steps)]
+        return np.concatenate([*codes, np.asarray(observation[2:], np.float32)])
+
+
 def env_id(scenario: str) -> str:
     """``cocktail_party`` -> ``normsim/CocktailParty-v0``."""
     camel = "".join(part.capitalize() for part in re.split(r"[_\W]+", scenario) if part)
@@ -251,4 +278,4 @@ def register_envs() -> list[str]:
 
 ENV_IDS = register_envs()
 
-__all__ = ["CellOneHot", "ENV_IDS", "LearnedReward", "RobotEnv", "env_id", "register_envs"]
+__all__ = ["CellOneHot", "CellThermometer", "ENV_IDS", "LearnedReward", "RobotEnv", "env_id", "register_envs"]

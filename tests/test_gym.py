@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import normsim.gym as normsim_gym
 from normsim.evaluation.rollout import episode_seed, rollout
-from normsim.gym import CellOneHot, LearnedReward, RobotEnv, env_id
+from normsim.gym import CellOneHot, CellThermometer, LearnedReward, RobotEnv, env_id
 from normsim.worlds import make_world
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,6 +51,21 @@ def test_cell_one_hot_marks_the_robots_cell_and_keeps_the_context(scenario):
     for action in [0, 2, 1, 3, 0]:
         assert np.flatnonzero(observation[:n_cells]).tolist() == [info["state"]]
         assert np.array_equal(observation[n_cells:], info["context"])
+        observation, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+
+
+@pytest.mark.parametrize("scenario", SHIPPED)
+def test_cell_thermometer_codes_each_coordinate_and_keeps_the_context(scenario):
+    env = CellThermometer(RobotEnv(scenario, objects=2))
+    check_env(env, skip_render_check=True)
+    width, height = np.asarray(env.unwrapped.world.mdp.cells).max(0) + 1
+    observation, info = env.reset(seed=1)
+    for action in [0, 2, 1, 3, 0]:
+        x, y = env.unwrapped.world.mdp.cells[info["state"]]
+        expected = [*(x >= np.arange(1, width)), *(y >= np.arange(1, height)), *info["context"]]
+        assert np.array_equal(observation, np.asarray(expected, np.float32))
         observation, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
