@@ -3,10 +3,13 @@
     pip install -c constraints.txt -e ".[rl]"
     python examples/deep_rl.py                       # the cocktail party at 5 guests, PPO
     python examples/deep_rl.py --algo dqn --timesteps 300000
+    python examples/deep_rl.py --model runs/deep_rl/cnirl --episodes 50 --timesteps 50000 --results ""  # quick
 
 1. 200 expert demonstrations of the party (seed 0) and CNIRL on them (300 iterations, seed 0).
 2. PPO (or DQN) on ``normsim.gym``'s robot env whose reward is CNIRL's learned reward
-   (``LearnedReward``): the domain reward and the norm file are never shown to it.
+   (``LearnedReward``): the domain reward and the norm file are never shown to it. By default the
+   reward is shaped by the model's own value per step (``shaping=True``: ``(1 - gamma) max_a Qbar``
+   as a potential) and the robot's cell is one-hot (``CellOneHot``); docs/results.md says why.
 3. Both the deep-RL policy and the norm expert are judged by ``ComplianceWrapper`` on the same
    200 held-out episodes (seed 1; training episodes draw other seeds), with the scenario's rates.
 
@@ -61,7 +64,7 @@ def parse() -> argparse.Namespace:
 
 
 def learn_the_norm(world, out: Path, args) -> Path:
-    """CNIRL's model folder (trained here unless it already holds a model of these settings)."""
+    """CNIRL's model folder: ``--model``'s, or one trained here on fresh demonstrations."""
     from normsim.evaluation.rollout import rollout
     from normsim.training import TrainConfig, train
 

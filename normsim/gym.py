@@ -22,6 +22,8 @@ Spaces
 - ``terminated``: the robot reached a terminal goal cell; ``truncated``: the scenario's ``horizon``.
 - ``info``: ``state`` (the robot's cell index), ``context`` (the context vector the next action is
   taken on), ``action_mask`` and ``domain_reward``; ``masked_action`` when the move was not allowed.
+- for networks: ``CellOneHot(env)`` turns ``[x, y, ...]`` into a one-hot of the cell,
+  ``CellThermometer(env)`` into a thermometer code of each coordinate (the context kept as it is).
 
 ``reset(seed=s)`` plays the same episode (the same guests' wishes and human plans) as
 ``rollout(world, seed=...)``'s episode whose seed is ``s``, so policies can be compared episode by episode.
