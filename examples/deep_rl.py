@@ -38,7 +38,8 @@ def parse() -> argparse.Namespace:
     p.add_argument("--objects", type=int, default=5)
     p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
     p.add_argument("--timesteps", type=int, default=300_000, help="environment steps of deep-RL training")
-    p.add_argument("--gamma", type=float, default=None, help="the agent's discount (and the shaping's); default the scenario's")
+    p.add_argument("--gamma", type=float, default=None,
+                   help="the agent's discount (and the shaping's); default the scenario's")
     p.add_argument("--ent-coef", type=float, default=0.01, help="PPO's entropy bonus")
     p.add_argument("--n-steps", type=int, default=256, help="PPO's steps per env (8 envs) between updates")
     p.add_argument("--batch-size", type=int, default=256, help="PPO's minibatch")
@@ -51,7 +52,8 @@ def parse() -> argparse.Namespace:
     p.add_argument("--shaping", choices=["on", "off"], default="on",
                    help="add the learned model's own value as a potential (LearnedReward(shaping=True))")
     p.add_argument("--potential-scale", type=float, default=None,
-                   help="the potential's factor (default 1 - the scenario's gamma: the model's value per step, see LearnedReward)")
+                   help="the potential's factor (default 1 - the scenario's gamma: the model's value per step; "
+                        "see LearnedReward)")
     p.add_argument("--obs", choices=["onehot", "thermometer", "xy"], default="onehot",
                    help="the robot's cell one-hot (normsim.gym.CellOneHot), a thermometer code of x and y "
                         "(CellThermometer) or x, y rescaled to [-1, 1]")
@@ -84,7 +86,8 @@ def make_training_env(world, model: Path, args):
 
     learned = LearnedReward(RobotEnv(world), model, shaping=args.shaping == "on", potential_scale=args.potential_scale,
                             gamma=args.gamma)
-    encodings = {"thermometer": CellThermometer, "onehot": CellOneHot, "xy": lambda env: RescaleObservation(env, -1.0, 1.0)}
+    encodings = {"thermometer": CellThermometer, "onehot": CellOneHot,
+                 "xy": lambda env: RescaleObservation(env, -1.0, 1.0)}
     return encodings[args.obs](learned)
 
 

@@ -114,11 +114,11 @@ class LearnedReward(gymnasium.Wrapper):
     (party, 5 guests: help 0.011 against the expert's 0.985). ``info["learned_reward"]`` holds the
     step's reward too; the domain's stays in ``info["domain_reward"]``.
 
-    ``shaping=True`` adds the potential-based term ``gamma Phi(s', c') - Phi(s, c)`` with the scenario's
-    gamma (Ng, Harada & Russell 1999: any potential of the state leaves the optimal policies as they
-    are, for an agent that discounts by the same gamma), ``Phi = 0`` once the episode has terminated,
-    and ``Phi(s, c) = potential_scale * max_a Qbar(s, a | c)``: the learned model's own value on the
-    context of that step. It turns the learned reward, paid only at the cells the norms name, into a
+    ``shaping=True`` adds the potential-based term ``gamma Phi(s', c') - Phi(s, c)`` (``gamma``: the
+    agent's discount, the scenario's unless given; Ng, Harada & Russell 1999: any potential of the
+    state leaves the optimal policies as they are, for an agent that discounts by the same gamma),
+    ``Phi = 0`` once the episode has terminated, and ``Phi(s, c) = potential_scale * max_a Qbar(s, a | c)``:
+    the learned model's own value on the context of that step. It turns the learned reward, paid only at the cells the norms name, into a
     signal at every step, all of it from the model. The scale defaults to ``1 - gamma``, the value per
     step: the planner's model keeps a context for ever and its goal absorbing, so a cell's reward is
     earned there every step (values near ``R / (1 - gamma)``, 20x at gamma 0.95), while this env pays
@@ -182,7 +182,8 @@ class LearnedReward(gymnasium.Wrapper):
         return float(self.activations_on(context)[state] @ self.reward_maps[:, reached])
 
     def potential(self, state: int, context: np.ndarray) -> float:
-        """``Phi(s, c) = potential_scale * max_a sum_k alpha_k(s, c) Q_k(s, a)`` over the valid actions (per context, remembered)."""
+        """``Phi(s, c) = potential_scale * max_a sum_k alpha_k(s, c) Q_k(s, a)`` over the valid actions
+        (per context, remembered)."""
         key = np.asarray(context, np.float32).tobytes()
         phi = self._potentials.get(key)
         if phi is None:
@@ -209,8 +210,9 @@ class LearnedReward(gymnasium.Wrapper):
 class CellOneHot(gymnasium.ObservationWrapper):
     """``[x, y, context...]`` -> ``[one-hot of the robot's cell (S), context...]``, ``Box(float32, [S + C])``.
 
-    A network reads a cell as one input of its own: from ``x, y`` an MLP has to carve every guest's
-    cell out of two numbers, and PPO on the party's learned reward did not find the guests that way.
+    A network reads a cell as one input of its own, where from ``x, y`` an MLP has to carve every
+    guest's cell out of two numbers (PPO on the party's learned reward, 5 guests, 150,000 steps:
+    help 0.50 one-hot, 0.39 from x, y; docs/results.md).
     ``observation(obs)`` also maps a PettingZoo robot observation's ``"observation"`` entry.
     """
 
@@ -237,8 +239,9 @@ class CellThermometer(gymnasium.ObservationWrapper):
     ``Box(float32, [W - 1 + H - 1 + C])``: a thermometer code of each coordinate.
 
     "Left of column k" is then one input, so a unit of an MLP reads "this guest lies to my right"
-    from one weight, and what it learns in one cell carries to its neighbours (a one-hot cell
-    carries nothing). ``observation(obs)`` also maps a PettingZoo robot observation's ``"observation"``.
+    from one weight, and what it learns in one cell carries to its neighbours, where a one-hot cell
+    carries nothing (measured on the party: help 0.40 against the one-hot's 0.50; docs/results.md).
+    ``observation(obs)`` also maps a PettingZoo robot observation's ``"observation"``.
     """
 
     def __init__(self, env: gymnasium.Env) -> None:
