@@ -1,6 +1,6 @@
 """Why deep RL on the party's learned reward needs the potential scaled: the serving step's shaped reward.
 
-    python benchmarks/deep_rl_shaping.py [--model runs/deep_rl/cnirl] [--episodes 20]
+    python benchmarks/deep_rl_shaping.py [--model runs/deep_rl/cnirl] [--agent runs/deep_rl/ppo.zip] [--episodes 20]
 
 On the expert's episodes of the held-out seed stream (seed 1), with a CNIRL model of the party at
 5 guests (``python examples/deep_rl.py`` leaves one in runs/deep_rl/cnirl):
@@ -8,6 +8,8 @@ On the expert's episodes of the held-out seed stream (seed 1), with a CNIRL mode
   other move from the same cell (the wish kept), for the potential unscaled and scaled by 1 - gamma;
 - the discounted learned reward (no shaping) of the expert's episodes and of a rush to the kitchen
   (right to x = 14, then up), at the scenario's gamma and at 0.99: does the reward prefer serving?
+- with ``--agent`` (the PPO policy examples/deep_rl.py saved, cell one-hot): its own discounted learned
+  reward and its episodes' mean length, beside the expert's.
 Writes benchmarks/results/deep_rl_shaping.json.
 """
 from __future__ import annotations
@@ -63,9 +65,29 @@ def discounted(world, model, plays, gamma: float, seed: int) -> float:
     return float(np.mean(returns))
 
 
+def agent_play(world, model, agent_file: str, episodes: int, seed: int) -> tuple[list[list[int]], float]:
+    """The saved PPO policy's actions on each held-out episode (deterministic, as judged), and their mean length."""
+    from stable_baselines3 import PPO
+
+    from normsim.gym import CellOneHot
+
+    agent, env = PPO.load(agent_file, device="cpu"), CellOneHot(LearnedReward(RobotEnv(world), model))
+    plays = []
+    for episode in range(episodes):
+        observation, _ = env.reset(seed=episode_seed(seed, episode))
+        actions, done = [], False
+        while not done:
+            actions.append(int(agent.predict(observation, deterministic=True)[0]))
+            observation, _, terminated, truncated, _ = env.step(actions[-1])
+            done = terminated or truncated
+        plays.append(actions)
+    return plays, float(np.mean([len(actions) for actions in plays]))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--model", default="runs/deep_rl/cnirl", help="a CNIRL model folder of the party at 5 guests")
+    p.add_argument("--agent", default="runs/deep_rl/ppo.zip", help="a saved PPO policy ('' for none)")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=1, help="the held-out episodes' seed stream")
     args = p.parse_args()
@@ -80,6 +102,11 @@ def main() -> None:
            "learned_return": {str(g): {"expert": discounted(world, args.model, expert, g, args.seed),
                                        "rush_to_kitchen": discounted(world, args.model, rush, g, args.seed)}
                               for g in (gamma, 0.99)}}
+    if args.agent and Path(args.agent).is_file():
+        plays, length = agent_play(world, args.model, args.agent, args.episodes, args.seed)
+        row["agent"] = {"file": args.agent, "mean_length": length,
+                        "expert_mean_length": float(np.mean([len(actions) for actions in expert])),
+                        "learned_return": {str(g): discounted(world, args.model, plays, g, args.seed) for g in (gamma, 0.99)}}
     print(json.dumps(row, indent=2))
     write_atomic(ROOT / "benchmarks" / "results" / "deep_rl_shaping.json", json.dumps(row, indent=2) + "\n")
 
