@@ -139,12 +139,13 @@ class Split:
 def measure(scenario: str, objects: int, args: argparse.Namespace, split: Split, baseline: Path | None) -> list[dict]:
     world = make_world(scenario, objects=objects)
     demos, demos_path = demonstrations(scenario, objects, args.demos, args.demos_dir)
-    learners = {"full_batch": CNIRL(world.problem(), seed=0, batch_size=None, activation="joint", structured=False),
-                "minibatch": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="joint",
-                                   structured=False),
-                "per_entity": CNIRL(world.problem(), seed=0, batch_size=args.batch_size, activation="per_entity",
-                                    structured=True),
-                "default": CNIRL(world.problem(), seed=0)}  # the ``auto`` settings, by the world's shape
+    problem = world.problem()
+    make = {"full_batch": lambda: CNIRL(problem, seed=0, batch_size=None, activation="joint", structured=False),
+            "minibatch": lambda: CNIRL(problem, seed=0, batch_size=args.batch_size, activation="joint", structured=False),
+            "per_entity": lambda: CNIRL(problem, seed=0, batch_size=args.batch_size, activation="per_entity",
+                                        structured=True),
+            "default": lambda: CNIRL(problem, seed=0)}  # the ``auto`` settings, by the world's shape
+    learners = {name: build() for name, build in make.items() if name in args.learners}
     for learner in learners.values():
         learner.setup(demos)
         split.watch(learner)
@@ -261,6 +262,8 @@ def main() -> None:
     parser.add_argument("--threads", type=count(1), default=1)
     parser.add_argument("--demos-dir", type=Path, default=None, help="where the demonstrations are cached (default: a temporary folder)")
     parser.add_argument("--baseline", default=None, metavar="REF", help="a git commit to time CNIRL's defaults of, side by side")
+    parser.add_argument("--learners", nargs="+", choices=LEARNERS[1:], default=list(LEARNERS[1:]),
+                        help="which of this code's learners to time (e.g. only default)")
     parser.add_argument("--out", type=Path, default=RESULTS / "cnirl_scale.json")
     args = parser.parse_args()
     try:  # bad scenarios and output paths are refused before any work

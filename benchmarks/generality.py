@@ -51,16 +51,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--maxent-iterations", type=int, default=50)
+    p.add_argument("--bc-iterations", type=int, default=None, help="BC's iterations (default: --iterations)")
     p.add_argument("--learners", nargs="*", default=["joint", "per_entity", "bc", "maxent"])
     p.add_argument("--time-to-quality", action="store_true")
     p.add_argument("--checkpoints", type=int, nargs="*", default=[100, 200])
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--out", default="benchmarks/results/generality.json")
-    p.add_argument("--from-rows", help="summarise the rows of a cut-short run (its .partial.json) instead of running")
+    p.add_argument("--from-rows", nargs="+", help="summarise the rows of runs (finished JSON or a cut-short run's "
+                   ".partial.json) instead of running; a later file's row replaces an earlier one of the same case and learner")
     args = p.parse_args(argv)
     if args.from_rows:
-        rows = json.loads(Path(args.from_rows).read_text())
-        rows = rows["rows"] if isinstance(rows, dict) else rows  # a finished run's JSON, or a cut-short run's rows
+        rows = merged_rows(args.from_rows)
         result = {"command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
                   "cut_short": True, "summary": summarise(rows), "rows": rows}
         Path(args.out).write_text(json.dumps(_finite(result), indent=1) + "\n")
@@ -98,6 +99,22 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def merged_rows(paths: list[str]) -> list[dict]:
+    """The rows of several runs, a later file's row replacing an earlier one of the same (case, learner); each
+    row's ``default_variant`` read again from today's rule on its recorded shape (the rule may have moved since)."""
+    from normsim.learners.cnirl import activation_for_watched
+
+    merged: dict[tuple[str, str], dict] = {}
+    for path in paths:
+        rows = json.loads(Path(path).read_text())
+        for row in rows["rows"] if isinstance(rows, dict) else rows:  # a finished run's JSON, or a cut-short run's rows
+            merged[(row["case"], row["learner"])] = row
+    rows = list(merged.values())
+    for row in rows:
+        row["default_variant"] = activation_for_watched(row["shape"]["watched"])
+    return rows
+
+
 # --- one case -------------------------------------------------------------------------------
 def run_case(kind: str, spec, settings: dict, folder: str) -> list[dict]:
     import torch
@@ -131,6 +148,8 @@ def run_case(kind: str, spec, settings: dict, folder: str) -> list[dict]:
             cls, hp, iterations = "cnirl", dict(VARIANTS[learner]), settings["iterations"]
         elif learner == "maxent":
             cls, hp, iterations = "maxent", {}, settings["maxent_iterations"]
+        elif learner == "bc" and settings.get("bc_iterations"):
+            cls, hp, iterations = learner, {}, settings["bc_iterations"]
         else:
             cls, hp, iterations = learner, {}, settings["iterations"]
         try:

@@ -382,8 +382,11 @@ def test_per_entity_scales_each_field_alike_for_every_entity(small) -> None:
 
 def test_structured_weights_keep_their_norms_sign():
     """With ``structured``, a norm's own-entity weights keep its modality's sign (+ obligation,
-    - prohibition) however hard the steps push: the sign is what names the function."""
+    - prohibition) and at least ``SIGNED_FLOOR`` of size however hard the steps push: the sign is
+    what names the function, and a weight held at zero would leave its function paying nothing,
+    which no gradient could revive (generated_102: help 0.45x with zero as the bound)."""
     from normsim.evaluation.rollout import rollout
+    from normsim.learners.cnirl import SIGNED_FLOOR
     from normsim.worlds import make_world
 
     world = make_world("cocktail_party", objects=2)
@@ -393,9 +396,11 @@ def test_structured_weights_keep_their_norms_sign():
     sign = learner._theta_sign
     assert int((sign > 0).sum()) == 2 and int((sign < 0).sum()) == 2  # serve_guest[0, 1] +, do_not_disturb[0, 1] -
     clipped = torch.zeros_like(sign, dtype=torch.bool)
+    free = learner.theta.detach()[sign == 0].clone()
     for _ in range(5):
         learner.train_step()
         theta = learner.theta.detach()
-        assert bool((theta * sign >= 0).all())
-        clipped |= (sign != 0) & (theta == 0)
+        assert bool((theta * sign >= SIGNED_FLOOR - 1e-12)[sign != 0].all())
+        clipped |= (sign != 0) & torch.isclose(theta * sign, torch.tensor(SIGNED_FLOOR, dtype=theta.dtype))
+    assert not torch.equal(learner.theta.detach()[sign == 0], free)  # the unsigned weights move freely
     assert bool(clipped.any())  # (lr 5: Adam steps ~5 per weight, and some did try to cross zero)

@@ -25,6 +25,18 @@ def test_the_activation_rule_reads_the_worlds_shape():
     assert CNIRL(make_world("cocktail_party", objects=12).problem(), structured=False).structured is False
 
 
+def test_the_rule_counts_the_watched_entities_of_every_kind():
+    """The library watches 3 shelves and 3 readers: 6 entities of two kinds, per_entity (its joint network walked
+    into studying readers, docs/generality.md); with 2 readers it watches 5 and keeps the joint network."""
+    library = "examples/library/scenario.yaml"
+    assert cnirl.PER_ENTITY_FROM == 6
+    assert auto_activation(make_world(library, objects=3).problem()) == "per_entity"
+    assert auto_activation(make_world(library, objects=2).problem()) == "joint"
+    assert cnirl.activation_for_watched(6) == "per_entity" and cnirl.activation_for_watched(5) == "joint"
+    learner = CNIRL(make_world(library, objects=3).problem())
+    assert (learner.activation, learner.structured) == ("per_entity", True)
+
+
 def test_the_batch_rule_reads_the_merged_rows(monkeypatch):
     assert auto_batch_size(cnirl.AUTO_FULL_BATCH_ROWS) is None
     assert auto_batch_size(cnirl.AUTO_FULL_BATCH_ROWS + 1) == cnirl.AUTO_BATCH

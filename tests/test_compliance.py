@@ -10,6 +10,7 @@ from __future__ import annotations
 import pytest
 
 from normsim.evaluation.rollout import LearnerPolicy, rollout
+from normsim.learners.cnirl import SIGNED_FLOOR
 from normsim.training import TrainConfig, evaluate_policy, train
 from normsim.worlds import make_world
 
@@ -28,5 +29,6 @@ def test_cnirl_matches_the_expert_on_held_out_episodes(scenario, objects, settin
     assert result["help_rate"] >= 0.95 * result["expert_help_rate"], result
     assert result["avoid_failure_rate"] <= result["expert_avoid_failure_rate"] + 0.05, result
     if dict(settings).get("structured"):  # each function is its label's norm: serve_guest[k] pays at guest k,
-        signed = learner._theta_sign != 0  # do_not_disturb[k] costs there (seed 0 swapped them before signs were kept)
-        assert bool((learner.theta.detach() * learner._theta_sign)[signed].gt(0).all()), learner.theta
+        signed = learner._theta_sign != 0  # do_not_disturb[k] costs there (seed 0 swapped them before signs were kept),
+        # each beyond the floor its sign is held to (a weight left there is a function that pays for nothing)
+        assert bool((learner.theta.detach() * learner._theta_sign)[signed].gt(SIGNED_FLOOR).all()), learner.theta

@@ -34,3 +34,25 @@ def test_generality_benchmark_smoke(tmp_path):
     assert isinstance(result["summary"]["default/generated"]["misses"], list)
     check_plot(out.with_suffix(".png"), min_coloured=50)
     assert "| default/generated |" in out.with_suffix(".md").read_text()
+
+
+def test_rows_of_several_runs_merge_and_follow_todays_rule(tmp_path):
+    """--from-rows A B: B's row replaces A's of the same (case, learner), and each row's default is read again
+    from today's rule on its recorded shape (a row measured under an older rule says what that rule chose)."""
+    spec = importlib.util.spec_from_file_location("generality", BENCHMARK)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    row = lambda case, learner, help_rate, watched: {  # noqa: E731
+        "case": case, "kind": "generated", "learner": learner, "status": "done", "default_variant": "joint",
+        "shape": {"cells": 9, "rewards": 3, "watched": watched, "kinds": 1}, "traits": {}, "train_seconds": 1.0,
+        "metrics": {"help_rate": help_rate, "avoid_failure_rate": 0.0}, "expert": {"help_rate": 1.0, "avoid_failure_rate": 0.0}}
+    first, second = tmp_path / "a.json", tmp_path / "b.partial.json"
+    first.write_text(json.dumps({"rows": [row("g1", "joint", 0.5, 2), row("g2", "per_entity", 0.5, 6)]}))
+    second.write_text(json.dumps([row("g2", "per_entity", 1.0, 6)]))
+    rows = {(r["case"], r["learner"]): r for r in module.merged_rows([str(first), str(second)])}
+    assert rows[("g2", "per_entity")]["metrics"]["help_rate"] == 1.0 and len(rows) == 2
+    assert rows[("g1", "joint")]["default_variant"] == "joint" and rows[("g2", "per_entity")]["default_variant"] == "per_entity"
+    out = tmp_path / "merged.json"
+    assert module.main(["--from-rows", str(first), str(second), "--out", str(out)]) == 0
+    default = json.loads(out.read_text())["summary"]["default/generated"]
+    assert (default["cases"], default["meets_bar"]) == (2, 1)  # g1 (joint, help 0.5x) misses, g2 (per_entity) meets

@@ -17,7 +17,7 @@ Model
   one batched solve over ``[K+1, S, A]`` per iteration, warm-started from the last one,
   never a solve over states x contexts -- the linear-in-norms cost of the paper.
 * Defaults (``auto``, by the world's shape, never its name; docs/generality.md): ``activation`` is
-  ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` (10) entities or more, else ``joint``;
+  ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` (6) entities or more, else ``joint``;
   ``structured`` follows it (the two go together); ``batch_size`` is the full batch up to
   ``AUTO_FULL_BATCH_ROWS`` merged rows, else ``AUTO_BATCH``-step minibatches.
 * ``structured`` (``auto``, see above): with True, each reward function may use only the shared
@@ -84,14 +84,24 @@ AUTO = "auto"
 # The defaults' rule (``auto``), by the world's shape, never by its name (docs/generality.md has the measurements):
 # a room of many entities the robot watches gets the network shared per kind and the norm file's structure;
 # many merged demonstration rows get fixed-size minibatches (the full batch while it costs no more).
-PER_ENTITY_FROM = 10  # watched entities (of every kind the robot sees) from which ``activation=auto`` is per_entity
+# Watched entities (of every kind the robot sees) from which ``activation=auto`` is per_entity: the joint network
+# reads the whole room at once, and from 6 entities its 200 demonstrations no longer cover the room's combinations
+# (the library, 6: on the expert's own held-out states it would walk into a studying reader's square 22.8 times
+# where per_entity would 1.0); at 5 (party) the two are on par (3 seeds: avoid failure 0.006 joint, 0.007
+# per_entity), so the paper's joint network keeps the small rooms (docs/generality.md).
+PER_ENTITY_FROM = 6
 AUTO_FULL_BATCH_ROWS = 4096  # ``batch_size=auto``: the full batch up to this many merged rows ...
 AUTO_BATCH = 1024  # ... and minibatches of this many steps beyond
+SIGNED_FLOOR = 0.05  # ``structured``: a signed weight keeps at least this size (a tenth of its start)
 
 
 def auto_activation(problem: LearningProblem) -> str:
     """``activation=auto``: ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` entities or more, else ``joint``."""
-    watched = sum(block.count for block in problem.activation_blocks)
+    return activation_for_watched(sum(block.count for block in problem.activation_blocks))
+
+
+def activation_for_watched(watched: int) -> str:
+    """The rule of ``auto_activation`` on the number of watched entities alone (a benchmark's recorded shape)."""
     return "per_entity" if watched >= PER_ENTITY_FROM else "joint"
 
 
@@ -361,7 +371,8 @@ class CNIRL(Learner):
         if self._theta_sign is None:
             return
         with torch.no_grad():
-            self.theta.masked_fill_(self._theta_sign * self.theta < 0, 0.0)
+            below = (self._theta_sign != 0) & (self._theta_sign * self.theta < SIGNED_FLOOR)
+            self.theta.copy_(torch.where(below, self._theta_sign * SIGNED_FLOOR, self.theta))
 
     def penalty(self) -> Tensor:
         return self.l2 * sum(w.pow(2).sum() for w in self._weight_matrices())
