@@ -56,3 +56,19 @@ def test_rows_of_several_runs_merge_and_follow_todays_rule(tmp_path):
     assert module.main(["--from-rows", str(first), str(second), "--out", str(out)]) == 0
     default = json.loads(out.read_text())["summary"]["default/generated"]
     assert (default["cases"], default["meets_bar"]) == (2, 1)  # g1 (joint, help 0.5x) misses, g2 (per_entity) meets
+
+
+def test_library_diagnosis_smoke(tmp_path):
+    """benchmarks/library_diagnosis.py at tiny settings: the expert's row and one row per form and seed, whose
+    expected entries into a studying reader's square split into seen and unseen (cell, statuses) steps."""
+    spec = importlib.util.spec_from_file_location("library_diagnosis", BENCHMARK.parent / "library_diagnosis.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    out = tmp_path / "diagnosis.json"
+    assert module.main(["--seeds", "0", "--iterations", "2", "--episodes", "3", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["form"] for r in rows] == ["expert", "joint", "per_entity"]
+    assert rows[0]["caught_inside_steps"] >= rows[0]["stays"] >= 0
+    for r in rows[1:]:
+        assert abs(r["enters"] - r["enters_seen"] - r["enters_unseen"]) < 1e-9 and r["enters"] >= 0
+        assert abs(sum(r["enters_by_studying"]) - r["enters"]) < 1e-9
