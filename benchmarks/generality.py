@@ -61,7 +61,11 @@ def main(argv: list[str] | None = None) -> int:
                    ".partial.json) instead of running; a later file's row replaces an earlier one of the same case and learner")
     args = p.parse_args(argv)
     if args.from_rows:
-        rows = merged_rows(args.from_rows)
+        try:
+            rows = merged_rows(args.from_rows)
+        except (OSError, ValueError, KeyError, TypeError) as error:  # a missing, cut or foreign file: one line, exit 2
+            print(f"generality.py: --from-rows: cannot read rows: {type(error).__name__}: {error}", file=sys.stderr)
+            return 2
         result = {"command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
                   "cut_short": True, "summary": summarise(rows), "rows": rows}
         Path(args.out).write_text(json.dumps(_finite(result), indent=1) + "\n")
@@ -102,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
 def merged_rows(paths: list[str]) -> list[dict]:
     """The rows of several runs, a later file's row replacing an earlier one of the same (case, learner); each
     row's ``default_variant`` read again from today's rule on its recorded shape (the rule may have moved since)."""
-    from normsim.learners.cnirl import activation_for_watched
+    from normsim.learners.cnirl import activation_for_statuses
 
     merged: dict[tuple[str, str], dict] = {}
     for path in paths:
@@ -111,7 +115,8 @@ def merged_rows(paths: list[str]) -> list[dict]:
             merged[(row["case"], row["learner"])] = row
     rows = list(merged.values())
     for row in rows:
-        row["default_variant"] = activation_for_watched(row["shape"]["watched"])
+        shape = row["shape"]  # (rows before "statuses" was recorded: static worlds, whose context is all statuses)
+        row["default_variant"] = activation_for_statuses(shape.get("statuses", shape["context"]))
     return rows
 
 
@@ -121,7 +126,7 @@ def run_case(kind: str, spec, settings: dict, folder: str) -> list[dict]:
 
     torch.set_num_threads(1)
     from normsim.evaluation.rollout import LearnerPolicy, rollout
-    from normsim.learners.cnirl import auto_activation
+    from normsim.learners.cnirl import auto_activation, watched_statuses
     from normsim.testing import random_scenario
     from normsim.training import build_learner, evaluate_policy
     from normsim.worlds import make_world
@@ -139,7 +144,8 @@ def run_case(kind: str, spec, settings: dict, folder: str) -> list[dict]:
     demo_seconds = time.perf_counter() - t0
     default = auto_activation(world.problem())
     shape = {"cells": int(world.mdp.n_states), "rewards": len(world.rewards), "context": int(world.context_size),
-             "watched": int(sum(b.count for b in world.activation_blocks)), "kinds": len(world.kinds)}
+             "watched": int(sum(b.count for b in world.activation_blocks)), "kinds": len(world.kinds),
+             "statuses": watched_statuses(world.problem())}
     rows = []
     for learner in settings["learners"]:
         row = {"case": name, "kind": kind, "learner": learner, "traits": traits, "shape": shape,

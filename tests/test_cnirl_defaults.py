@@ -25,14 +25,18 @@ def test_the_activation_rule_reads_the_worlds_shape():
     assert CNIRL(make_world("cocktail_party", objects=12).problem(), structured=False).structured is False
 
 
-def test_the_rule_counts_the_watched_entities_of_every_kind():
-    """The library watches 3 shelves and 3 readers: 6 entities of two kinds, per_entity (its joint network walked
-    into studying readers, docs/generality.md); with 2 readers it watches 5 and keeps the joint network."""
+def test_the_rule_counts_the_watched_statuses_of_every_kind():
+    """The library watches 3 shelves and 3 readers, one status each: 6 statuses of two kinds, per_entity (its joint
+    network walked into studying readers, docs/generality.md); with 2 readers 5, the joint network. The ward's 3
+    patients have two statuses each (6); the concourse's moving commuters' places are not statuses (4)."""
     library = "examples/library/scenario.yaml"
     assert cnirl.PER_ENTITY_FROM == 6
     assert auto_activation(make_world(library, objects=3).problem()) == "per_entity"
     assert auto_activation(make_world(library, objects=2).problem()) == "joint"
-    assert cnirl.activation_for_watched(6) == "per_entity" and cnirl.activation_for_watched(5) == "joint"
+    assert cnirl.watched_statuses(make_world("hospital_ward", objects=3).problem()) == 6
+    concourse = make_world("concourse", objects=2).problem()
+    assert (concourse.context_size, cnirl.watched_statuses(concourse), auto_activation(concourse)) == (8, 4, "joint")
+    assert cnirl.activation_for_statuses(6) == "per_entity" and cnirl.activation_for_statuses(5) == "joint"
     learner = CNIRL(make_world(library, objects=3).problem())
     assert (learner.activation, learner.structured) == ("per_entity", True)
 

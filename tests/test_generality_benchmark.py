@@ -44,7 +44,7 @@ def test_rows_of_several_runs_merge_and_follow_todays_rule(tmp_path):
     spec.loader.exec_module(module)  # type: ignore[union-attr]
     row = lambda case, learner, help_rate, watched: {  # noqa: E731
         "case": case, "kind": "generated", "learner": learner, "status": "done", "default_variant": "joint",
-        "shape": {"cells": 9, "rewards": 3, "watched": watched, "kinds": 1}, "traits": {}, "train_seconds": 1.0,
+        "shape": {"cells": 9, "rewards": 3, "watched": watched, "context": watched, "kinds": 1}, "traits": {}, "train_seconds": 1.0,
         "metrics": {"help_rate": help_rate, "avoid_failure_rate": 0.0}, "expert": {"help_rate": 1.0, "avoid_failure_rate": 0.0}}
     first, second = tmp_path / "a.json", tmp_path / "b.partial.json"
     first.write_text(json.dumps({"rows": [row("g1", "joint", 0.5, 2), row("g2", "per_entity", 0.5, 6)]}))

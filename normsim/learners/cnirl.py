@@ -17,7 +17,7 @@ Model
   one batched solve over ``[K+1, S, A]`` per iteration, warm-started from the last one,
   never a solve over states x contexts -- the linear-in-norms cost of the paper.
 * Defaults (``auto``, by the world's shape, never its name; docs/generality.md): ``activation`` is
-  ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` (6) entities or more, else ``joint``;
+  ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` (6) statuses or more, else ``joint``;
   ``structured`` follows it (the two go together); ``batch_size`` is the full batch up to
   ``AUTO_FULL_BATCH_ROWS`` merged rows, else ``AUTO_BATCH``-step minibatches.
 * ``structured`` (``auto``, see above): with True, each reward function may use only the shared
@@ -84,11 +84,13 @@ AUTO = "auto"
 # The defaults' rule (``auto``), by the world's shape, never by its name (docs/generality.md has the measurements):
 # a room of many entities the robot watches gets the network shared per kind and the norm file's structure;
 # many merged demonstration rows get fixed-size minibatches (the full batch while it costs no more).
-# Watched entities (of every kind the robot sees) from which ``activation=auto`` is per_entity: the joint network
-# reads the whole room at once, and from 6 entities its 200 demonstrations no longer cover the room's combinations
-# (the library, 6: on the expert's own held-out states it would walk into a studying reader's square 22.8 times
-# where per_entity would 1.0); at 5 (party) the two are on par (3 seeds: avoid failure 0.006 joint, 0.007
-# per_entity), so the paper's joint network keeps the small rooms (docs/generality.md).
+# The statuses the robot watches (context columns, every kind's, places of moving people not counted) from which
+# ``activation=auto`` is per_entity. The joint network reads them all at once, so it must learn their combinations,
+# 2^6 = 64 and more from 6 on, from 200 demonstrations: on the library (6) it walks into studying readers at the
+# combinations the demonstrations never showed (11.2 expected entries on 489 unseen steps, 11.5 on 5,711 seen),
+# where per_entity scores each entity from its own columns; two generated rooms with 6 and 8 miss the bar with
+# joint and meet it with per_entity. At 5 (party) the two are on par (3 seeds: avoid failure 0.006 joint, 0.007
+# per_entity), so the paper's joint network keeps the smaller rooms (docs/generality.md).
 PER_ENTITY_FROM = 6
 AUTO_FULL_BATCH_ROWS = 4096  # ``batch_size=auto``: the full batch up to this many merged rows ...
 AUTO_BATCH = 1024  # ... and minibatches of this many steps beyond
@@ -96,13 +98,18 @@ SIGNED_FLOOR = 0.05  # ``structured``: a signed weight keeps at least this size 
 
 
 def auto_activation(problem: LearningProblem) -> str:
-    """``activation=auto``: ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` entities or more, else ``joint``."""
-    return activation_for_watched(sum(block.count for block in problem.activation_blocks))
+    """``activation=auto``: ``per_entity`` where the robot watches ``PER_ENTITY_FROM`` statuses or more, else ``joint``."""
+    return activation_for_statuses(watched_statuses(problem))
 
 
-def activation_for_watched(watched: int) -> str:
-    """The rule of ``auto_activation`` on the number of watched entities alone (a benchmark's recorded shape)."""
-    return "per_entity" if watched >= PER_ENTITY_FROM else "joint"
+def watched_statuses(problem: LearningProblem) -> int:
+    """The status columns of a step's context: every column but the places of moving entities."""
+    return problem.context_size - (2 * problem.places.count if problem.places is not None else 0)
+
+
+def activation_for_statuses(statuses: int) -> str:
+    """The rule of ``auto_activation`` on the number of watched statuses alone (a benchmark's recorded shape)."""
+    return "per_entity" if statuses >= PER_ENTITY_FROM else "joint"
 
 
 def auto_batch_size(rows: int) -> int | None:
