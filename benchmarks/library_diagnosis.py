@@ -2,7 +2,7 @@
 
 The library (``examples/library/``, 3 readers, 3 shelves), 200 expert demonstrations (seed 0), CNIRL for
 ``--iterations`` with ``activation=joint`` (``structured=false``) and ``activation=per_entity``
-(``structured=true``, the default from 6 watched entities) at learner seeds ``--seeds``, each scored beside the
+(``structured=true``, the default from 6 watched statuses) at learner seeds ``--seeds``, each scored beside the
 expert on 200 held-out episodes (``evaluate_policy``) and read on the expert's own held-out states: the expected
 number of steps that enter the 3 x 3 square of a reader who studies (``P(such an action)`` summed over the
 steps), split by whether the step's (cell, statuses) pair occurs in the demonstrations, and the expected steps
