@@ -1,5 +1,5 @@
 """CNIRL's ``auto`` settings follow the world's shape by a documented rule (docs/generality.md), never its name:
-the activation network (and ``structured`` with it) by the entities the robot watches, the batch by the merged
+the activation network (and ``structured`` with it) by the statuses the robot watches, the batch by the merged
 demonstration rows. Explicit settings still win, and bad ones are refused."""
 from __future__ import annotations
 

@@ -82,7 +82,7 @@ from normsim.core.problem import LearningProblem
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 AUTO = "auto"
 # The defaults' rule (``auto``), by the world's shape, never by its name (docs/generality.md has the measurements):
-# a room of many entities the robot watches gets the network shared per kind and the norm file's structure;
+# a room of many statuses the robot watches gets the network shared per kind and the norm file's structure;
 # many merged demonstration rows get fixed-size minibatches (the full batch while it costs no more).
 # The statuses the robot watches (context columns, every kind's, places of moving people not counted) from which
 # ``activation=auto`` is per_entity. The joint network reads them all at once, so it must learn their combinations,
