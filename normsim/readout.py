@@ -34,9 +34,15 @@ class Form:
 
 
 def status_fields(world: World, kind: str | None) -> list[str]:
+    """The bool statuses an exported activation may read: those the robot sees (``context: true``) where the
+    kind has any, since the learned activation is a function of them alone; else every bool status. (The
+    marathon's hidden ``served`` and ``runner_left`` explained more of the learned choices, the staying, and the
+    exported obligation then missed the approach: help 0.22 against the learned 1.00.)"""
     if kind is None:
         return []
-    return [name for name, spec in world.kinds[kind].spec.status.items() if spec.type == "bool"]
+    bools = {name: spec for name, spec in world.kinds[kind].spec.status.items() if spec.type == "bool"}
+    seen = [name for name, spec in bools.items() if spec.context]
+    return seen or list(bools)
 
 
 def held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:

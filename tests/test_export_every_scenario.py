@@ -43,3 +43,23 @@ def test_the_ward_exports(tmp_path):
 def test_generated_scenarios_export(seed, tmp_path):
     generated = random_scenario(seed, tmp_path / "scenario", max_width=10, max_height=8)
     export_and_compare(generated.world(), str(generated.scenario_path), tmp_path)
+
+
+def test_an_exported_activation_reads_the_statuses_the_robot_sees():
+    """The learned activation is a function of the context alone, so the exported one is fitted on the bool
+    statuses the robot sees; with the marathon's hidden ``served`` / ``runner_left`` the exported obligation
+    became ``!runner_left && served`` (the staying only) and its expert helped 0.22 where the learned policy 1.00."""
+    from normsim.readout import status_fields
+
+    assert status_fields(make_world("marathon", objects=1), "supply_location") == ["needs_help", "passing_by"]
+    assert status_fields(make_world("hospital_ward", objects=3), "patient") == ["asleep", "calling"]
+    assert status_fields(make_world("hospital_ward", objects=3), "fire_exit") == []
+
+
+def test_the_marathon_exports(tmp_path):
+    """Two norms whose targets overlap on the location (supply there, do not interrupt there): the exported
+    expert still supplies the runner (help within 0.05 of the learned policy's)."""
+    world = make_world("marathon", objects=1)
+    norms = export_and_compare(world, str(world.scenario.source_path), tmp_path, iterations=300)
+    supply = next(n for n in norms["norms"] if n["id"] == "supply_runner")
+    assert supply["modality"] == "obligation" and supply["activation"] == "self.needs_help", supply
