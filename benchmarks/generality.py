@@ -51,16 +51,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--maxent-iterations", type=int, default=50)
+    p.add_argument("--bc-iterations", type=int, default=None, help="BC's iterations (default: --iterations)")
     p.add_argument("--learners", nargs="*", default=["joint", "per_entity", "bc", "maxent"])
     p.add_argument("--time-to-quality", action="store_true")
     p.add_argument("--checkpoints", type=int, nargs="*", default=[100, 200])
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--out", default="benchmarks/results/generality.json")
-    p.add_argument("--from-rows", help="summarise the rows of a cut-short run (its .partial.json) instead of running")
+    p.add_argument("--from-rows", nargs="+", help="summarise the rows of runs (finished JSON or a cut-short run's "
+                   ".partial.json) instead of running; a later file's row replaces an earlier one of the same case and learner")
     args = p.parse_args(argv)
     if args.from_rows:
-        rows = json.loads(Path(args.from_rows).read_text())
-        rows = rows["rows"] if isinstance(rows, dict) else rows  # a finished run's JSON, or a cut-short run's rows
+        try:
+            rows = merged_rows(args.from_rows)
+        except (OSError, ValueError, KeyError, TypeError) as error:  # a missing, cut or foreign file: one line, exit 2
+            print(f"generality.py: --from-rows: cannot read rows: {type(error).__name__}: {error}", file=sys.stderr)
+            return 2
         result = {"command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
                   "cut_short": True, "summary": summarise(rows), "rows": rows}
         Path(args.out).write_text(json.dumps(_finite(result), indent=1) + "\n")
@@ -98,13 +103,30 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def merged_rows(paths: list[str]) -> list[dict]:
+    """The rows of several runs, a later file's row replacing an earlier one of the same (case, learner); each
+    row's ``default_variant`` read again from today's rule on its recorded shape (the rule may have moved since)."""
+    from normsim.learners.cnirl import activation_for_statuses
+
+    merged: dict[tuple[str, str], dict] = {}
+    for path in paths:
+        rows = json.loads(Path(path).read_text())
+        for row in rows["rows"] if isinstance(rows, dict) else rows:  # a finished run's JSON, or a cut-short run's rows
+            merged[(row["case"], row["learner"])] = row
+    rows = list(merged.values())
+    for row in rows:
+        shape = row["shape"]  # (rows before "statuses" was recorded: static worlds, whose context is all statuses)
+        row["default_variant"] = activation_for_statuses(shape.get("statuses", shape["context"]))
+    return rows
+
+
 # --- one case -------------------------------------------------------------------------------
 def run_case(kind: str, spec, settings: dict, folder: str) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
     from normsim.evaluation.rollout import LearnerPolicy, rollout
-    from normsim.learners.cnirl import auto_activation
+    from normsim.learners.cnirl import auto_activation, watched_statuses
     from normsim.testing import random_scenario
     from normsim.training import build_learner, evaluate_policy
     from normsim.worlds import make_world
@@ -122,7 +144,8 @@ def run_case(kind: str, spec, settings: dict, folder: str) -> list[dict]:
     demo_seconds = time.perf_counter() - t0
     default = auto_activation(world.problem())
     shape = {"cells": int(world.mdp.n_states), "rewards": len(world.rewards), "context": int(world.context_size),
-             "watched": int(sum(b.count for b in world.activation_blocks)), "kinds": len(world.kinds)}
+             "watched": int(sum(b.count for b in world.activation_blocks)), "kinds": len(world.kinds),
+             "statuses": watched_statuses(world.problem())}
     rows = []
     for learner in settings["learners"]:
         row = {"case": name, "kind": kind, "learner": learner, "traits": traits, "shape": shape,
@@ -131,6 +154,8 @@ def run_case(kind: str, spec, settings: dict, folder: str) -> list[dict]:
             cls, hp, iterations = "cnirl", dict(VARIANTS[learner]), settings["iterations"]
         elif learner == "maxent":
             cls, hp, iterations = "maxent", {}, settings["maxent_iterations"]
+        elif learner == "bc" and settings.get("bc_iterations"):
+            cls, hp, iterations = learner, {}, settings["bc_iterations"]
         else:
             cls, hp, iterations = learner, {}, settings["iterations"]
         try:
