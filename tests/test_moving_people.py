@@ -292,3 +292,19 @@ def test_bc_and_the_baselines_on_a_moving_world(street, street_demos):
     assert np.isfinite(bc.action_probabilities(street_demos.states[:5], street_demos.contexts[:5])).all()
     with pytest.raises(NormsimError, match="moving entities"):
         get_learner("mlirl")(street.problem(), seed=0).setup(street_demos)
+
+
+def test_a_refused_learner_leaves_no_model_folder(street, street_demos, tmp_path):
+    """``train`` with a baseline that refuses the moving world: the refusal, and no folder it made left behind."""
+    from normsim.errors import NormsimError
+    from normsim.training import TrainConfig, train
+
+    out = tmp_path / "runs" / "model"
+    with pytest.raises(NormsimError, match="moving entities"):
+        train(street, street_demos, out, TrainConfig(learner="maxent", iterations=2, pictures=False))
+    assert not out.exists()
+    kept = tmp_path / "mine"
+    kept.mkdir()
+    with pytest.raises(NormsimError, match="moving entities"):
+        train(street, street_demos, kept, TrainConfig(learner="maxent", iterations=2, pictures=False))
+    assert kept.is_dir()  # a folder the user made stays

@@ -120,12 +120,13 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
     learner = build_learner(world, config.learner, config.seed, hyper, source=str(model_file) if resume else None)
     if not resume:
         _claim_folder(out, if_exists)
+    made = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:  # an unwritable place, or a file by that name
         raise CheckpointError(f"cannot make the model folder: {error.strerror or error}", file=str(out)) from None
     fresh = not resume and not files.holds_model(out)
-    with _owned(out), _no_half_made_model(fresh, model_file, checkpoint, metrics_file):
+    with _folder_taken_back(out, made), _owned(out), _no_half_made_model(fresh, model_file, checkpoint, metrics_file):
         learner.setup(demos)
         if resume:
             load_checkpoint(learner, checkpoint)
@@ -259,6 +260,17 @@ def _no_half_made_model(fresh: bool, model_file: Path, checkpoint: Path, metrics
         if fresh and not checkpoint.exists():
             for path in (model_file, metrics_file):
                 path.unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
+def _folder_taken_back(out: Path, made: bool):
+    """A folder this run made and left empty (refused by the learner's setup, say) is removed: no trace of a refusal."""
+    try:
+        yield
+    except BaseException:
+        if made and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
         raise
 
 
