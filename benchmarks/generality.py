@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from normsim.experiments.jobs import finite  # NaN as null, as every results file of the package
+
 HELP_RATIO, AVOID_MARGIN = 0.97, 0.01  # the bar on >= 90% of the scenarios
 HELP_FLOOR, AVOID_CEILING = 0.9, 0.05  # ... and on every one
 VARIANTS = {"joint": {"activation": "joint", "structured": False}, "per_entity": {"activation": "per_entity", "structured": True}}
@@ -68,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         result = {"command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
                   "cut_short": True, "summary": summarise(rows), "rows": rows}
-        Path(args.out).write_text(json.dumps(_finite(result), indent=1) + "\n")
+        Path(args.out).write_text(json.dumps(finite(result), indent=1) + "\n")
         Path(args.out).with_suffix(".md").write_text(markdown(result["summary"], rows))
         plot(rows, Path(args.out).with_suffix(".png"))
         print(json.dumps(result["summary"], indent=1))
@@ -90,12 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     for case_rows in results:
         rows += case_rows
         print(_brief(case_rows), flush=True)
-        out.with_suffix(".partial.json").write_text(json.dumps(_finite(rows)) + "\n")  # a cut-short run keeps its cases
+        out.with_suffix(".partial.json").write_text(json.dumps(finite(rows)) + "\n")  # a cut-short run keeps its cases
     summary = summarise(rows)
     result = {"command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
               "settings": settings, "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
               "wall_seconds": time.perf_counter() - start, "summary": summary, "rows": rows}
-    out.write_text(json.dumps(_finite(result), indent=1) + "\n")
+    out.write_text(json.dumps(finite(result), indent=1) + "\n")
     out.with_suffix(".partial.json").unlink(missing_ok=True)
     out.with_suffix(".md").write_text(markdown(summary, rows))
     plot(rows, out.with_suffix(".png"))
@@ -280,18 +282,6 @@ def _brief(rows: list[dict]) -> str:
         parts.append(f"{r['learner']} {'-' if h is None else f'{h:.3f}'}x/{'-' if a is None else f'{a:+.3f}'} "
                      f"({r['train_seconds']:.0f}s)")
     return f"{rows[0]['case']}: " + ", ".join(parts)
-
-
-def _finite(value):
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    if isinstance(value, np.generic):
-        return _finite(value.item())
-    return value
 
 
 # --- the picture ---------------------------------------------------------------------------------
