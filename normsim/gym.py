@@ -207,6 +207,12 @@ class LearnedReward(gymnasium.Wrapper):
         return alpha
 
 
+def _coded_space(inner: spaces.Box, n_code: int) -> spaces.Box:
+    """``inner`` ([x, y, context...]) with x, y replaced by ``n_code`` inputs in [0, 1]."""
+    return spaces.Box(np.concatenate([np.zeros(n_code, np.float32), inner.low[2:]]),
+                      np.concatenate([np.ones(n_code, np.float32), inner.high[2:]]), dtype=np.float32)
+
+
 class CellOneHot(gymnasium.ObservationWrapper):
     """``[x, y, context...]`` -> ``[one-hot of the robot's cell (S), context...]``, ``Box(float32, [S + C])``.
 
@@ -222,10 +228,7 @@ class CellOneHot(gymnasium.ObservationWrapper):
         self._cell_index = np.full(tuple(cells.max(0) + 1), -1, np.int64)
         self._cell_index[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
         self.n_cells = len(cells)
-        inner = env.observation_space
-        self.observation_space = spaces.Box(np.concatenate([np.zeros(self.n_cells, np.float32), inner.low[2:]]),
-                                            np.concatenate([np.ones(self.n_cells, np.float32), inner.high[2:]]),
-                                            dtype=np.float32)
+        self.observation_space = _coded_space(env.observation_space, self.n_cells)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         encoded = np.zeros(self.observation_space.shape, np.float32)
@@ -248,11 +251,7 @@ class CellThermometer(gymnasium.ObservationWrapper):
         super().__init__(env)
         cells = np.asarray(env.unwrapped.world.mdp.cells, np.int64)
         self._steps = [np.arange(1, size, dtype=np.float32) for size in cells.max(0) + 1]  # thresholds per axis
-        n_code = sum(len(steps) for steps in self._steps)
-        inner = env.observation_space
-        self.observation_space = spaces.Box(np.concatenate([np.zeros(n_code, np.float32), inner.low[2:]]),
-                                            np.concatenate([np.ones(n_code, np.float32), inner.high[2:]]),
-                                            dtype=np.float32)
+        self.observation_space = _coded_space(env.observation_space, sum(len(steps) for steps in self._steps))
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         codes = [(observation[axis] >= steps).astype(np.float32) for axis, steps in enumerate(self._steps)]
