@@ -104,20 +104,14 @@ def random_scenario(seed: int, folder: str | Path, *, max_width: int = 20, max_h
     features = [{"name": "at_goal", "value": "robot.at_goal"},
                 {"name": "at_person", "for_each": "person", "value": _on_cell()}]
     for kind in extra:
-        spec, kind_norms, kind_params = _KINDS[kind](rng, draw)
-        entities[kind] = spec
-        norms += kind_norms
-        params.update(kind_params)
-        features.append({"name": f"at_{kind}", "for_each": kind, "value": _on_cell()})
+        _add_kind(kind, _KINDS[kind](rng, draw), entities, norms, params, features)
     if zone is not None:
         norms.append(_zone_norm(zone, rng))
         features.append({"name": "in_zone", "value": _zone_text(zone)})
     third = [k for k in extra] + (["zone"] if zone is not None else [])
     if moving:  # drawn last: the room without walkers is the one moving=False gives
-        spec, kind_norms, kind_params = _walker_kind(rng, draw)
-        entities["walker"], norms, traits["kinds"] = spec, norms + kind_norms, traits["kinds"] + ["walker"]
-        params.update(kind_params)
-        features.append({"name": "at_walker", "for_each": "walker", "value": _on_cell()})
+        _add_kind("walker", _walker_kind(rng, draw), entities, norms, params, features)
+        traits["kinds"].append("walker")
         third.append("walker")
     if third:  # a third declared metric, to keep every metric treated alike (CLI lines, JSON, CSV)
         kind = third[int(rng.integers(len(third)))]
@@ -156,6 +150,15 @@ def _write(folder: Path, seed: int, traits: dict[str, Any], scenario: dict[str, 
     norms_path.write_text(header + dump_yaml(norm_file))
     scenario_path.write_text(header + dump_yaml({k: v for k, v in scenario.items() if v != {}}))
     return GeneratedScenario(seed, scenario_path, norms_path, traits)
+
+
+def _add_kind(kind: str, drawn: tuple[dict, list, dict], entities: dict, norms: list, params: dict, features: list) -> None:
+    """A drawn kind (its spec, norms and params) into the room, with a reward feature on its cells."""
+    spec, kind_norms, kind_params = drawn
+    entities[kind] = spec
+    norms += kind_norms
+    params.update(kind_params)
+    features.append({"name": f"at_{kind}", "for_each": kind, "value": _on_cell()})
 
 
 # --- cells ---------------------------------------------------------------------------------
