@@ -503,10 +503,7 @@ def _int_arithmetic(op: str, offset: int) -> Callable[[Any, Any], Any]:
 
     def compute(a: Any, b: Any) -> Any:
         if type(a) is int and type(b) is int:  # the commonest case, first: Python ints are exact
-            r = exact(a, b)
-            if _INT_MIN <= r <= _INT_MAX:
-                return r
-            raise _overflow(op, offset)
+            return _checked(exact(a, b), op, offset)
         if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
             a, b = _int64(a), _int64(b)
             r = exact(a, b)  # int64 arrays wrap silently (numpy warns only for scalars)
