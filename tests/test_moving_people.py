@@ -302,7 +302,7 @@ def test_a_refused_learner_leaves_no_model_folder(street, street_demos, tmp_path
     out = tmp_path / "runs" / "model"
     with pytest.raises(NormsimError, match="moving entities"):
         train(street, street_demos, out, TrainConfig(learner="maxent", iterations=2, pictures=False))
-    assert not out.exists()
+    assert not out.exists() and not (tmp_path / "runs").exists()  # the parent it made too
     kept = tmp_path / "mine"
     kept.mkdir()
     with pytest.raises(NormsimError, match="moving entities"):

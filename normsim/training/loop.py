@@ -120,7 +120,7 @@ def train(world: World, demos: Demonstrations, out: str | Path, config: TrainCon
     learner = build_learner(world, config.learner, config.seed, hyper, source=str(model_file) if resume else None)
     if not resume:
         _claim_folder(out, if_exists)
-    made = not out.exists()
+    made = next((folder for folder in reversed([out, *out.parents]) if not folder.exists()), None)  # the topmost one made
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:  # an unwritable place, or a file by that name
@@ -264,13 +264,17 @@ def _no_half_made_model(fresh: bool, model_file: Path, checkpoint: Path, metrics
 
 
 @contextlib.contextmanager
-def _folder_taken_back(out: Path, made: bool):
-    """A folder this run made and left empty (refused by the learner's setup, say) is removed: no trace of a refusal."""
+def _folder_taken_back(out: Path, made: Path | None):
+    """The folders this run made (``out`` up to ``made``, the topmost), where a failure left them empty (refused by the
+    learner's setup, say), are removed: no trace of a refusal."""
     try:
         yield
     except BaseException:
-        if made and out.is_dir() and not any(out.iterdir()):
-            out.rmdir()
+        if made is not None:
+            for folder in [out, *out.parents][:len(out.parents) - len(made.parents) + 1]:
+                if not folder.is_dir() or any(folder.iterdir()):
+                    break
+                folder.rmdir()
         raise
 
 
