@@ -1,15 +1,19 @@
 """A learned norm drives another agent: Stable-Baselines3 trained ONLY on CNIRL's learned reward.
 
     pip install -c constraints.txt -e ".[rl]"
-    python examples/deep_rl.py                       # the cocktail party at 5 guests, PPO
-    python examples/deep_rl.py --algo dqn --timesteps 300000
+    python examples/deep_rl.py                       # the cocktail party at 5 guests, DQN on the model's advantage
+    python examples/deep_rl.py --algo ppo --reward learned --timesteps 300000 --obs onehot   # the per-cell reward
     python examples/deep_rl.py --model runs/deep_rl/cnirl --episodes 50 --timesteps 50000 --results ""  # quick
 
 1. 200 expert demonstrations of the party (seed 0) and CNIRL on them (300 iterations, seed 0).
-2. PPO (or DQN) on ``normsim.gym``'s robot env whose reward is CNIRL's learned reward
-   (``LearnedReward``): the domain reward and the norm file are never shown to it. By default the
-   reward is shaped by the model's own value per step (``shaping=True``: ``(1 - gamma) max_a Qbar``
-   as a potential) and the robot's cell is one-hot (``CellOneHot``); docs/results.md says why.
+2. DQN (or PPO) on ``normsim.gym``'s robot env whose reward comes from the CNIRL model alone
+   (``LearnedReward``): the domain reward and the norm file are never shown to it. By default the reward is
+   the model's advantage on the context acted on (``form="advantage"``: the learned reward carried forward by
+   the model's own value iteration, 0 for the move it ranks first), with no discount of the agent's own
+   (gamma 0: the advantage holds the long run already), and the observation is the cell one-hot plus where
+   each guest lies from the robot (``CellOneHot``, ``EntityOffsets``). ``--reward learned`` pays the learned
+   reward of the cell reached instead (shaped by ``(1 - gamma) max_a Qbar`` as a potential): PPO and DQN stop
+   near help 0.5 on it; docs/results.md says why.
 3. Both the deep-RL policy and the norm expert are judged by ``ComplianceWrapper`` on the same
    200 held-out episodes (seed 1; training episodes draw other seeds), with the scenario's rates.
 
@@ -36,10 +40,14 @@ def parse() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--scenario", default="cocktail_party")
     p.add_argument("--objects", type=int, default=5)
-    p.add_argument("--algo", choices=["ppo", "dqn"], default="ppo")
-    p.add_argument("--timesteps", type=int, default=300_000, help="environment steps of deep-RL training")
+    p.add_argument("--algo", choices=["ppo", "dqn"], default="dqn")
+    p.add_argument("--reward", choices=["advantage", "learned"], default="advantage",
+                   help="what the agent is paid: the model's advantage (LearnedReward form='advantage') or the learned "
+                        "reward of the cell reached (form='reward')")
+    p.add_argument("--timesteps", type=int, default=150_000, help="environment steps of deep-RL training")
     p.add_argument("--gamma", type=float, default=None,
-                   help="the agent's discount (and the shaping's); default the scenario's")
+                   help="the agent's discount (and the shaping's); default 0 for --reward advantage, else the scenario's")
+    p.add_argument("--lr", type=float, default=3e-4, help="the agent's learning rate")
     p.add_argument("--ent-coef", type=float, default=0.01, help="PPO's entropy bonus")
     p.add_argument("--n-steps", type=int, default=256, help="PPO's steps per env (8 envs) between updates")
     p.add_argument("--batch-size", type=int, default=256, help="PPO's minibatch")
@@ -49,20 +57,27 @@ def parse() -> argparse.Namespace:
     p.add_argument("--iterations", type=int, default=300, help="CNIRL iterations")
     p.add_argument("--episodes", type=int, default=200, help="held-out episodes judged by ComplianceWrapper")
     p.add_argument("--seed", type=int, default=0, help="demonstrations, CNIRL and the deep-RL run")
-    p.add_argument("--shaping", choices=["on", "off"], default="on",
-                   help="add the learned model's own value as a potential (LearnedReward(shaping=True))")
+    p.add_argument("--shaping", choices=["on", "off"], default=None,
+                   help="add the learned model's own value as a potential (LearnedReward(shaping=True)); default on "
+                        "for --reward learned, off (and only off) for --reward advantage")
     p.add_argument("--potential-scale", type=float, default=None,
                    help="the potential's factor (default 1 - the scenario's gamma: the model's value per step; "
                         "see LearnedReward)")
-    p.add_argument("--obs", choices=["onehot", "thermometer", "xy"], default="onehot",
-                   help="the robot's cell one-hot (normsim.gym.CellOneHot), a thermometer code of x and y "
-                        "(CellThermometer) or x, y rescaled to [-1, 1]")
+    p.add_argument("--obs", choices=["onehot+offsets", "onehot", "thermometer", "xy"], default="onehot+offsets",
+                   help="the robot's cell one-hot (normsim.gym.CellOneHot) with or without each entity's offset from "
+                        "the robot (EntityOffsets), a thermometer code of x and y (CellThermometer) or x, y rescaled")
     p.add_argument("--model", default="", help="an existing CNIRL model folder to use instead of training one")
     p.add_argument("--eval-seed", type=int, default=1, help="the held-out episodes' seed stream")
     p.add_argument("--out", default="runs/deep_rl", help="folder for the CNIRL model and the deep-RL policy")
     p.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "deep_rl.json"),
                    help="the JSON row to write ('' for none)")
-    return p.parse_args()
+    args = p.parse_args()
+    args.shaping = args.shaping or ("on" if args.reward == "learned" else "off")
+    if args.reward == "advantage" and args.shaping == "on":
+        p.error("--reward advantage holds the model's value already: no --shaping on with it")
+    if args.gamma is None and args.reward == "advantage":
+        args.gamma = 0.0
+    return args
 
 
 def learn_the_norm(world, out: Path, args) -> Path:
@@ -82,13 +97,22 @@ def make_training_env(world, model: Path, args):
     """The robot env on the learned reward, its cell encoded as ``--obs`` says."""
     from gymnasium.wrappers import RescaleObservation
 
-    from normsim.gym import CellOneHot, CellThermometer, LearnedReward, RobotEnv
+    from normsim.gym import CellOneHot, CellThermometer, EntityOffsets, LearnedReward, RobotEnv
 
     learned = LearnedReward(RobotEnv(world), model, shaping=args.shaping == "on", potential_scale=args.potential_scale,
-                            gamma=args.gamma)
-    encodings = {"thermometer": CellThermometer, "onehot": CellOneHot,
+                            gamma=args.gamma, form="advantage" if args.reward == "advantage" else "reward")
+    encodings = {"thermometer": CellThermometer, "onehot": CellOneHot, "onehot+offsets": lambda env: EntityOffsets(CellOneHot(env)),
                  "xy": lambda env: RescaleObservation(env, -1.0, 1.0)}
     return encodings[args.obs](learned)
+
+
+def coder(env):
+    """``(raw, status) ->`` the agent's observation of a PettingZoo robot observation, coded as in training."""
+    from normsim.gym import EntityOffsets
+
+    if isinstance(env, EntityOffsets):
+        return env.encode
+    return lambda raw, status: env.observation(raw)
 
 
 def train_agent(env, model: Path, args):
@@ -100,13 +124,13 @@ def train_agent(env, model: Path, args):
         from stable_baselines3.common.env_util import make_vec_env
 
         envs = make_vec_env(lambda: make_training_env(env.unwrapped.world, model, args), n_envs=8, seed=args.seed)
-        agent = PPO("MlpPolicy", envs, gamma=gamma, n_steps=args.n_steps, batch_size=args.batch_size,
+        agent = PPO("MlpPolicy", envs, gamma=gamma, learning_rate=args.lr, n_steps=args.n_steps, batch_size=args.batch_size,
                     gae_lambda=args.gae_lambda, ent_coef=args.ent_coef, policy_kwargs={"net_arch": net}, seed=args.seed,
                     device="cpu", verbose=0)
     else:
-        agent = DQN("MlpPolicy", env, gamma=gamma, policy_kwargs={"net_arch": net}, learning_starts=5_000,
-                    buffer_size=100_000, exploration_fraction=0.3, target_update_interval=2_000, seed=args.seed,
-                    device="cpu", verbose=0)
+        agent = DQN("MlpPolicy", env, gamma=gamma, learning_rate=args.lr, policy_kwargs={"net_arch": net},
+                    learning_starts=5_000, buffer_size=200_000, exploration_fraction=0.2, target_update_interval=2_000,
+                    seed=args.seed, device="cpu", verbose=0)
     started = time.perf_counter()
     agent.learn(total_timesteps=args.timesteps, progress_bar=False)
     return agent, time.perf_counter() - started
@@ -159,15 +183,15 @@ def main() -> int:
     world = make_world(args.scenario, objects=args.objects)
     print(f"1/3 CNIRL on {args.demos} expert demonstrations of {args.scenario} ({args.objects} objects)")
     model = learn_the_norm(world, out, args)
-    print(f"2/3 {args.algo.upper()} for {args.timesteps} steps on the learned reward of {model}")
+    print(f"2/3 {args.algo.upper()} for {args.timesteps} steps on the {args.reward} form of {model}")
     env = make_training_env(world, model, args)
     agent, seconds = train_agent(env, model, args)
     agent.save(out / args.algo)
     print(f"    trained in {seconds:.1f} s")
     print(f"3/3 ComplianceWrapper on {args.episodes} held-out episodes (seed {args.eval_seed})")
-    scale = env.observation  # the observation map the agent was trained on (CellOneHot's or RescaleObservation's)
-    deep = judge(world, _Robot(lambda _, obs: agent.predict(scale(obs["observation"]), deterministic=True)[0]),
-                 args.episodes, args.eval_seed)
+    encode = coder(env)  # the observation map the agent was trained on
+    deep = judge(world, _Robot(lambda robot, obs: agent.predict(encode(obs["observation"], robot.env.unwrapped.status),
+                                                                 deterministic=True)[0]), args.episodes, args.eval_seed)
     expert = NormExpert(world)
     expert_rates = judge(world, expert, args.episodes, args.eval_seed)
     passed = {"help": deep["help_rate"] >= HELP_RATIO * expert_rates["help_rate"],
@@ -177,7 +201,8 @@ def main() -> int:
     print(f"bar: help >= {HELP_RATIO} x expert ({'met' if passed['help'] else 'NOT met'}), "
           f"avoid failure <= expert + {AVOID_MARGIN} ({'met' if passed['avoid_failure'] else 'NOT met'})")
     row = {"command": "python examples/deep_rl.py " + " ".join(sys.argv[1:]), "scenario": args.scenario,
-           "objects": args.objects, "algo": args.algo, "timesteps": args.timesteps, "seed": args.seed,
+           "objects": args.objects, "algo": args.algo, "reward": args.reward, "timesteps": args.timesteps, "seed": args.seed,
+           "lr": args.lr,
            "shaping": args.shaping, "potential_scale": args.potential_scale, "obs": args.obs, "net": args.net,
            "gamma": args.gamma, "ent_coef": args.ent_coef, "n_steps": args.n_steps, "batch_size": args.batch_size,
            "gae_lambda": args.gae_lambda,

@@ -23,7 +23,8 @@ Spaces
 - ``info``: ``state`` (the robot's cell index), ``context`` (the context vector the next action is
   taken on), ``action_mask`` and ``domain_reward``; ``masked_action`` when the move was not allowed.
 - for networks: ``CellOneHot(env)`` turns ``[x, y, ...]`` into a one-hot of the cell,
-  ``CellThermometer(env)`` into a thermometer code of each coordinate (the context kept as it is).
+  ``CellThermometer(env)`` into a thermometer code of each coordinate (the context kept as it is);
+  ``EntityOffsets(env)`` appends where every entity lies from the robot.
 
 ``reset(seed=s)`` plays the same episode (the same guests' wishes and human plans) as
 ``rollout(world, seed=...)``'s episode whose seed is ``s``, so policies can be compared episode by episode.
@@ -43,6 +44,7 @@ from normsim.worlds import ROBOT, NormEnv, World, make_env, make_world
 NAMESPACE = "normsim"
 VERSION = 0
 _CACHE_LIMIT = 2_000  # contexts whose activations are remembered (a context is a few 0/1 fields)
+FORMS = ("reward", "advantage")  # what LearnedReward pays: the learned reward of the cell reached, or the model's advantage
 
 
 class RobotEnv(gymnasium.Env):
@@ -125,10 +127,19 @@ class LearnedReward(gymnasium.Wrapper):
     it once (serving a guest ends its wish, the goal ends the episode). Unscaled, Phi's fall on serving
     made the serving step pay about -20 against -1.5 for any other move (party, 5 guests, 20 expert
     episodes), and PPO learned to serve nobody and to keep off the goal.
+
+    ``form="advantage"`` pays instead the model's own advantage on the context acted on,
+    ``Qbar(s, a | c) - max_a' Qbar(s, a' | c)``: 0 for the move the learned model ranks first, less for
+    every other (a move the grid does not allow, which leaves the robot where it is, the least of the
+    allowed ones). ``Qbar`` is the learned reward carried forward by the model's value iteration and
+    mixed by its activation, so this is still the learned norm and nothing else; it already holds the
+    long-run value, so an agent needs no discount of its own (``gamma=0`` for the agent). PPO and DQN
+    on the per-cell form stop near help 0.5 on the party (docs/results.md); DQN on this form meets the
+    bar. No shaping with it (the value is in it already).
     """
 
     def __init__(self, env: gymnasium.Env, model: str | Path | Any, shaping: bool = False,
-                 potential_scale: float | None = None, gamma: float | None = None) -> None:
+                 potential_scale: float | None = None, gamma: float | None = None, form: str = "reward") -> None:
         super().__init__(env)
         inner = env.unwrapped
         if not isinstance(inner, RobotEnv):
@@ -153,7 +164,12 @@ class LearnedReward(gymnasium.Wrapper):
             raise ValueError(f"potential_scale must be a finite number, not {potential_scale!r}")
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], not {gamma!r}")
-        if self.shaping:
+        if form not in FORMS:
+            raise ValueError(f"form must be one of {', '.join(FORMS)}, not {form!r}")
+        if form == "advantage" and self.shaping:
+            raise ValueError("form='advantage' already holds the model's value: use it without shaping")
+        self.form = form
+        if self.shaping or form == "advantage":
             q_values = getattr(model, "_current_q", None)
             if q_values is None:
                 raise TypeError(f"{type(model).__name__} has no per-function Q values to shape with")
@@ -169,7 +185,10 @@ class LearnedReward(gymnasium.Wrapper):
     def step(self, action):
         state, context = self._acting
         observation, _, terminated, truncated, info = self.env.step(action)
-        reward = self.learned_reward(state, context, info["state"])
+        if self.form == "advantage":
+            reward = self.advantage(state, context, int(action))
+        else:
+            reward = self.learned_reward(state, context, info["state"])
         if self.shaping:
             after = 0.0 if terminated else self.potential(info["state"], info["context"])
             reward += self.gamma * after - self.potential(state, context)
@@ -180,6 +199,13 @@ class LearnedReward(gymnasium.Wrapper):
     def learned_reward(self, state: int, context: np.ndarray, reached: int) -> float:
         """``sum_k alpha_k(state, context) R_k(reached)``."""
         return float(self.activations_on(context)[state] @ self.reward_maps[:, reached])
+
+    def advantage(self, state: int, context: np.ndarray, action: int) -> float:
+        """``Qbar(s, a | c) - max_a' Qbar(s, a' | c)`` over the allowed moves; a move not allowed: the least of them."""
+        mixed = self.activations_on(context)[state] @ self.q_maps[:, state]  # [A]
+        allowed = mixed[self.valid[state]]
+        taken = mixed[action] if self.valid[state, action] else allowed.min()
+        return float(taken - allowed.max())
 
     def potential(self, state: int, context: np.ndarray) -> float:
         """``Phi(s, c) = potential_scale * max_a sum_k alpha_k(s, c) Q_k(s, a)`` over the valid actions
@@ -258,6 +284,46 @@ class CellThermometer(gymnasium.ObservationWrapper):
         return np.concatenate([*codes, np.asarray(observation[2:], np.float32)])
 
 
+def entity_offsets(world: World, status: dict[str, dict[str, np.ndarray]], cell: np.ndarray) -> np.ndarray:
+    """``[2 M]`` float32 in [-1, 1]: every entity's ``(x_e - x, y_e - y)`` from the robot's ``cell``, over the
+    grid's width and height, kind by kind in the scenario's order (``status``: the env's, so a moving one is read now)."""
+    grid = world.scenario.grid
+    span = np.array([max(grid.width - 1, 1), max(grid.height - 1, 1)], np.float64)
+    places = [np.stack([status[kind]["x"], status[kind]["y"]], axis=1) for kind in world.kinds]
+    if not places:
+        return np.zeros(0, np.float32)
+    return ((np.concatenate(places) - np.asarray(cell, np.float64)) / span).ravel().astype(np.float32)
+
+
+class EntityOffsets(gymnasium.ObservationWrapper):
+    """Appends ``entity_offsets``: where each entity lies from the robot, as the paper's activation reads each
+    guest's distance. One weight then reads "this guest is to my right" in every cell, so a policy learns one
+    move toward a guest instead of one per cell (DQN on the party: docs/results.md).
+
+    Wrap it outermost (``EntityOffsets(CellOneHot(...))``); ``encode(raw, status)`` codes a PettingZoo robot
+    observation's ``"observation"`` the same way, with the inner wrappers' coding, for a policy acting outside.
+    """
+
+    def __init__(self, env: gymnasium.Env) -> None:
+        super().__init__(env)
+        robot_env = env.unwrapped
+        self.world = robot_env.world
+        n = 2 * self.world.n_entities
+        inner = env.observation_space
+        self.observation_space = spaces.Box(np.concatenate([inner.low, -np.ones(n, np.float32)]),
+                                            np.concatenate([inner.high, np.ones(n, np.float32)]), dtype=np.float32)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        normenv = self.env.unwrapped.normenv
+        cell = self.world.mdp.cells[normenv.state_index]
+        return np.concatenate([observation, entity_offsets(self.world, normenv.status, cell)]).astype(np.float32)
+
+    def encode(self, raw: np.ndarray, status: dict[str, dict[str, np.ndarray]]) -> np.ndarray:
+        """A PettingZoo robot observation (``[x, y, context...]``) coded as this env's observations are."""
+        inner = self.env.observation(raw) if isinstance(self.env, gymnasium.ObservationWrapper) else raw
+        return np.concatenate([inner, entity_offsets(self.world, status, raw[:2])]).astype(np.float32)
+
+
 def env_id(scenario: str) -> str:
     """``cocktail_party`` -> ``normsim/CocktailParty-v0``."""
     camel = "".join(part.capitalize() for part in re.split(r"[_\W]+", scenario) if part)
@@ -282,4 +348,5 @@ def register_envs() -> list[str]:
 
 ENV_IDS = register_envs()
 
-__all__ = ["CellOneHot", "CellThermometer", "ENV_IDS", "LearnedReward", "RobotEnv", "env_id", "register_envs"]
+__all__ = ["CellOneHot", "CellThermometer", "ENV_IDS", "EntityOffsets", "FORMS", "LearnedReward", "RobotEnv", "entity_offsets", "env_id",
+           "register_envs"]

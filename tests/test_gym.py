@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import normsim.gym as normsim_gym
 from normsim.evaluation.rollout import episode_seed, rollout
-from normsim.gym import CellOneHot, CellThermometer, LearnedReward, RobotEnv, env_id
+from normsim.gym import CellOneHot, CellThermometer, EntityOffsets, LearnedReward, RobotEnv, entity_offsets, env_id
 from normsim.worlds import make_world
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -181,3 +181,72 @@ def test_shaping_potential_is_zero_once_the_episode_terminates():
         assert not truncated
         assert reward == pytest.approx(base + (0.0 if terminated else gamma * 2.0) - 2.0)  # Phi = 2 x max Q = 2
     assert terminated
+
+
+def _with_q(inner):
+    """The stand-in learner with random per-function Q maps (what the advantage and the potential read)."""
+    import torch
+
+    fake = _Learned(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.context_size)
+    q_maps = np.random.default_rng(1).normal(size=(len(inner.world.rewards), inner.world.mdp.n_states, inner.world.mdp.n_actions))
+    fake._current_q = lambda: torch.as_tensor(q_maps)
+    return fake, q_maps
+
+
+def test_advantage_form_pays_the_models_advantage_on_the_context_acted_on():
+    """Qbar(s, a | c) - max over the allowed moves: 0 for the model's first choice, a move not allowed the least."""
+    inner = RobotEnv("cocktail_party", objects=2)
+    fake, q_maps = _with_q(inner)
+    env = LearnedReward(inner, fake, form="advantage")
+    valid = inner.world.mdp.valid
+    _, info = env.reset(seed=2)
+    for action in [1, 3, 0, 2, 2, 4, 0, 0]:  # from (4, 0): left, down (not allowed on the bottom row), ...
+        state, context = info["state"], info["context"]
+        alpha = fake.activations(np.array([state]), context[None])[0]
+        mixed = alpha @ q_maps[:, state]
+        allowed = mixed[valid[state]]
+        expected = (mixed[action] if valid[state, action] else allowed.min()) - allowed.max()
+        _, reward, _, _, info = env.step(action)
+        assert reward == pytest.approx(expected) and reward <= 0.0
+    with pytest.raises(ValueError, match="without shaping"):
+        LearnedReward(RobotEnv(inner.world), fake, form="advantage", shaping=True)
+    with pytest.raises(ValueError, match="form must be one of"):
+        LearnedReward(RobotEnv(inner.world), fake, form="q")
+
+
+def test_advantage_form_is_zero_only_for_the_models_best_move():
+    inner = RobotEnv("cocktail_party", objects=2)
+    fake, q_maps = _with_q(inner)
+    valid = inner.world.mdp.valid
+    for action in range(inner.world.mdp.n_actions):
+        env = LearnedReward(RobotEnv(inner.world), fake, form="advantage")
+        _, info = env.reset(seed=5)
+        state, context = info["state"], info["context"]
+        mixed = fake.activations(np.array([state]), context[None])[0] @ q_maps[:, state]
+        best = int(np.argmax(np.where(valid[state], mixed, -np.inf)))
+        _, reward, *_ = env.step(action)
+        assert (reward == 0.0) == (action == best)
+
+
+@pytest.mark.parametrize("scenario", ["cocktail_party", "concourse"])
+def test_entity_offsets_say_where_each_entity_lies_from_the_robot_now(scenario):
+    env = EntityOffsets(CellOneHot(RobotEnv(scenario, objects=2)))
+    world, normenv = env.unwrapped.world, env.unwrapped.normenv
+    grid = world.scenario.grid
+    span = np.array([grid.width - 1, grid.height - 1], np.float64)
+    observation, info = env.reset(seed=0)
+    seen = set()
+    for step in range(12):
+        cell = np.asarray(world.mdp.cells[info["state"]], np.float64)
+        places = np.concatenate([np.stack([normenv.status[k]["x"], normenv.status[k]["y"]], 1) for k in world.kinds])
+        seen.add(places.tobytes())
+        assert np.allclose(observation[-2 * world.n_entities:], ((places - cell) / span).ravel())
+        raw = np.concatenate([cell, info["context"]])  # a PettingZoo robot observation's "observation"
+        assert np.allclose(env.encode(raw, normenv.status), observation)
+        assert env.observation_space.contains(observation)
+        observation, _, terminated, truncated, info = env.step(step % 5)
+        if terminated or truncated:
+            break
+    assert entity_offsets(world, normenv.status, world.mdp.cells[info["state"]]).shape == (2 * world.n_entities,)
+    assert (len(seen) > 1) == world.places.moving  # the concourse's commuters walked, and their offsets followed
+    check_env(env, skip_render_check=True)
