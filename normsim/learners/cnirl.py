@@ -22,7 +22,8 @@ Model
   ``AUTO_FULL_BATCH_ROWS`` merged rows, else ``AUTO_BATCH``-step minibatches.
 * ``structured`` (``auto``, see above): with True, each reward function may use only the shared
   features and its own entity's, whose weights keep the sign of its norm's modality (+
-  obligation, - prohibition: they start there and every step clips them back to it), read
+  obligation, - prohibition: they start there, every step clips them back to it, and
+  ``signed_steps=multiplicative`` moves their size by a factor, Adam on its log), read
   from the norm file (``reward_structure``) -- information the baselines do not get. The
   sign is what names a function: without it, the two norms of a kind could trade roles
   (party 5 guests, per_entity, seed 0: every ``serve_guest[k]`` learnt to keep off guest k),
@@ -95,6 +96,13 @@ PER_ENTITY_FROM = 6
 AUTO_FULL_BATCH_ROWS = 4096  # ``batch_size=auto``: the full batch up to this many merged rows ...
 AUTO_BATCH = 1024  # ... and minibatches of this many steps beyond
 SIGNED_FLOOR = 0.05  # ``structured``: a signed weight keeps at least this size (a tenth of its start)
+# ``signed_steps``: how Adam moves a weight whose sign the norm file gives. Only its size is learnt, and the size
+# the demonstrations ask for is the sanction's scale (times expert_beta / beta over the mixture's weight: ~25 on
+# the library, from a start of 0.5), while an additive step moves it by at most lr_theta, and by far less where the
+# gradient's sign flips: the library's let_study weights were at -9 to -12 after 300 iterations and still growing at
+# 900 (-12 to -17), its avoid failure +0.013 over the expert's. ``multiplicative`` is Adam on the weight's log: a
+# step moves the size by a fraction of itself (docs/generality.md, "The library").
+SIGNED_STEPS = ("multiplicative", "additive")
 
 
 def auto_activation(problem: LearningProblem) -> str:
@@ -163,6 +171,7 @@ class CNIRL(Learner):
         "structured": "the norm file as a prior: own-entity features only, signs by modality",
         "batch_size": "demonstration steps per minibatch (null: the full batch)",
         "activation": "joint: one network over the whole context; per_entity: one per entity kind",
+        "signed_steps": "structured: a signed weight's Adam step, multiplicative (on its log) or additive",
     }
     setting_bounds: ClassVar[dict[str, str]] = {"lr_theta": "> 0", "lr_alpha": "> 0", "l2": ">= 0", "hidden": ">= 1",
                                                 "vi_tol": "> 0", "adjoint_tol": "> 0", "vi_max_iter": ">= 1",
@@ -188,6 +197,7 @@ class CNIRL(Learner):
         structured: bool | str = AUTO,
         batch_size: int | str | None = AUTO,
         activation: str = AUTO,
+        signed_steps: str = "multiplicative",
     ) -> None:
         if dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
@@ -195,6 +205,8 @@ class CNIRL(Learner):
             raise ValueError(f"nonlinearity must be one of {sorted(NONLINEARITIES)}, got {nonlinearity!r}")
         if activation not in (*ACTIVATIONS, AUTO):
             raise ValueError(f"activation must be one of {[*ACTIVATIONS, AUTO]}, got {activation!r}")
+        if signed_steps not in SIGNED_STEPS:
+            raise ValueError(f"signed_steps must be one of {list(SIGNED_STEPS)}, got {signed_steps!r}")
         if not isinstance(structured, bool) and structured != AUTO:
             raise ValueError(f"structured must be true, false or {AUTO!r}, got {structured!r}")
         hidden = tuple(int(h) for h in hidden)
@@ -205,11 +217,12 @@ class CNIRL(Learner):
         super().__init__(problem, seed=seed, lr_theta=lr_theta, lr_alpha=lr_alpha, l2=l2, hidden=hidden,
                          nonlinearity=nonlinearity, theta_init=theta_init, dtype=dtype, vi_tol=vi_tol,
                          adjoint_tol=adjoint_tol, vi_max_iter=vi_max_iter, anderson=anderson, extrapolate=extrapolate,
-                         structured=structured, batch_size=batch_size, activation=activation)
+                         structured=structured, batch_size=batch_size, activation=activation, signed_steps=signed_steps)
         # ``auto`` resolved by the world's shape (the hyperparameters keep "auto"; the model is rebuilt the same way)
         activation = auto_activation(problem) if activation == AUTO else activation
         structured = (activation == "per_entity") if structured == AUTO else structured  # the two go together
         self.batch_size, self.activation, self.structured = batch_size, activation, structured
+        self.signed_steps = signed_steps
         self.dtype = _DTYPES[dtype]
         self.l2, self.vi_tol, self.adjoint_tol, self.vi_max_iter = float(l2), float(vi_tol), float(adjoint_tol), int(vi_max_iter)
         self.anderson, self.extrapolate = int(anderson), bool(extrapolate)
@@ -388,6 +401,19 @@ class CNIRL(Learner):
             below = (self._theta_sign != 0) & (self._theta_sign * self.theta < SIGNED_FLOOR)
             self.theta.copy_(torch.where(below, self._theta_sign * SIGNED_FLOOR, self.theta))
 
+    def _adam_step(self) -> None:
+        """Adam's step; with ``signed_steps=multiplicative`` a signed weight ``w = sign * exp(u)`` takes Adam's step on
+        ``u`` (its gradient ``w * dL/dw``), so it moves by a factor, ``w * exp(-step)``, and keeps its sign."""
+        if self._theta_sign is None or self.signed_steps != "multiplicative":
+            self._optimizer.step()
+            return
+        signed = self._theta_sign != 0
+        with torch.no_grad():
+            before = self.theta.detach().clone()
+            self.theta.grad.mul_(torch.where(signed, before, torch.ones_like(before)))  # d loss / d u
+            self._optimizer.step()  # theta = before - step on every weight; the signed ones take it on u instead
+            self.theta.copy_(torch.where(signed, before * torch.exp(self.theta - before), self.theta))
+
     def penalty(self) -> Tensor:
         return self.l2 * sum(w.pow(2).sum() for w in self._weight_matrices())
 
@@ -396,7 +422,7 @@ class CNIRL(Learner):
         log_likelihood = self.objective(batch=self.draw_batch() if self.uses_minibatches() else None)
         loss = self.penalty() - log_likelihood
         loss.backward()
-        self._optimizer.step()
+        self._adam_step()
         self._keep_signs()
         self.iteration += 1
         rec = self._record
@@ -489,7 +515,10 @@ class CNIRL(Learner):
 
     def load_state_dict(self, state: dict) -> None:
         # Checkpoints from before minibatches and activation choices: the full batch, the joint network.
-        self.open_envelope(state, saved_defaults={"batch_size": None, "activation": "joint"})
+        # (and before ``signed_steps``: additive, the step they were trained with; a resumed one goes on so)
+        older = "signed_steps" not in state.get("hyperparameters", {})
+        self.open_envelope(state, saved_defaults={"batch_size": None, "activation": "joint",
+                                                  **({"signed_steps": self.signed_steps} if older else {})})
         # (a model saved before ``auto`` names its settings; it is rebuilt from its model.json with them)
         if tuple(state["theta"].shape) != tuple(self.theta.shape):
             raise ValueError(f"theta shape {tuple(state['theta'].shape)} does not fit this problem's {tuple(self.theta.shape)}")
@@ -506,6 +535,8 @@ class CNIRL(Learner):
         self._previous_V = maybe_clone(warm["previous_V"])
         self._previous_adjoint = maybe_clone(warm["previous_adjoint"])
         self._eval_cache = None
+        if older:
+            self.signed_steps = self.hyperparameters["signed_steps"] = "additive"
         if self._demos is not None:  # re-standardise the demos with the loaded normaliser
             self._demos["inputs_T"] = (self._demos["raw_inputs_T"] - self._input_mean[:, None]) / self._input_std[:, None]
 
