@@ -72,3 +72,5 @@ def test_library_diagnosis_smoke(tmp_path):
     for r in rows[1:]:
         assert abs(r["enters"] - r["enters_seen"] - r["enters_unseen"]) < 1e-9 and r["enters"] >= 0
         assert abs(sum(r["enters_by_studying"]) - r["enters"]) < 1e-9
+        assert len(r["let_study_weights"]) == 3 and all(w < 0 for w in r["let_study_weights"])  # a prohibition each
+    assert rows[0]["log_likelihood"] < 0  # the expert's own choices, replayed
