@@ -79,3 +79,16 @@ def test_the_setting_is_listed_and_a_bad_value_refused():
     assert setting.default == "multiplicative" and "multiplicative" in setting.meaning
     with pytest.raises(NormsimError):
         build_learner(make_world("cocktail_party", objects=2), "cnirl", 0, {"signed_steps": "log"})
+
+
+def test_without_signs_the_setting_changes_nothing(party):
+    """The worlds that train ``structured=false`` (the party at 2 and 5 guests, ...) keep their results exactly."""
+    world, demos = party
+    runs = []
+    for signed_steps in ("multiplicative", "additive"):
+        learner = CNIRL(world.problem(), seed=0, structured=False, signed_steps=signed_steps)
+        learner.setup(demos)
+        for _ in range(3):
+            learner.train_step()
+        runs.append(learner.theta.detach().clone())
+    assert torch.equal(*runs)
