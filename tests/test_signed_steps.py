@@ -92,3 +92,21 @@ def test_without_signs_the_setting_changes_nothing(party):
             learner.train_step()
         runs.append(learner.theta.detach().clone())
     assert torch.equal(*runs)
+
+
+def test_a_resumed_run_takes_the_same_multiplicative_steps(party):
+    world, demos = party
+    whole = CNIRL(world.problem(), seed=0, structured=True)
+    whole.setup(demos)
+    for _ in range(4):
+        whole.train_step()
+    first = CNIRL(world.problem(), seed=0, structured=True)
+    first.setup(demos)
+    for _ in range(2):
+        first.train_step()
+    resumed = CNIRL(world.problem(), seed=0, structured=True)
+    resumed.setup(demos)
+    resumed.load_state_dict(first.state_dict())
+    for _ in range(2):
+        resumed.train_step()
+    assert resumed.signed_steps == "multiplicative" and torch.equal(whole.theta, resumed.theta)
