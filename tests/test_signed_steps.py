@@ -13,7 +13,7 @@ import torch
 
 from normsim.errors import NormsimError
 from normsim.evaluation.rollout import rollout
-from normsim.learners.cnirl import CNIRL, SIGNED_FLOOR
+from normsim.learners.cnirl import CNIRL, SIGNED_CEILING, SIGNED_FLOOR
 from normsim.learners.settings import learner_settings
 from normsim.training import build_learner
 from normsim.worlds import make_world
@@ -110,3 +110,21 @@ def test_a_resumed_run_takes_the_same_multiplicative_steps(party):
     for _ in range(2):
         resumed.train_step()
     assert resumed.signed_steps == "multiplicative" and torch.equal(whole.theta, resumed.theta)
+
+
+def test_a_signed_weight_is_held_below_the_ceiling_so_a_long_run_cannot_overflow(party):
+    """Growing by a factor each step, a weight would reach float range in a few thousand iterations: it stops at the
+    ceiling (and the floor), keeps its sign, and the free weights are left as they are."""
+    world, demos = party
+    learner, _, _ = _one_step(world, demos, "multiplicative")
+    sign = learner._theta_sign
+    signed = sign != 0
+    with torch.no_grad():
+        learner.theta.copy_(torch.where(signed, sign * 1e300, torch.full_like(learner.theta, 7.0)))
+    learner._keep_signs()
+    theta = learner.theta.detach()
+    assert bool(signed.any()) and torch.all(theta[signed] * sign[signed] == SIGNED_CEILING)
+    assert torch.all(theta[~signed] == 7.0)
+    learner.train_step()
+    assert torch.isfinite(learner.theta).all() and torch.all(learner.theta[signed] * sign[signed] <= SIGNED_CEILING)
+    assert torch.all(learner.theta[signed] * sign[signed] >= SIGNED_FLOOR)

@@ -96,6 +96,7 @@ PER_ENTITY_FROM = 6
 AUTO_FULL_BATCH_ROWS = 4096  # ``batch_size=auto``: the full batch up to this many merged rows ...
 AUTO_BATCH = 1024  # ... and minibatches of this many steps beyond
 SIGNED_FLOOR = 0.05  # ``structured``: a signed weight keeps at least this size (a tenth of its start)
+SIGNED_CEILING = 1e6  # and at most this one: multiplicative steps grow a weight by a factor, so a long run could overflow
 # ``signed_steps``: how Adam moves a weight whose sign the norm file gives. Only its size is learnt, and the size
 # the demonstrations ask for is the sanction's scale (times expert_beta / beta over the mixture's weight: ~25 on
 # the library, from a start of 0.5), while an additive step moves it by at most lr_theta, and by far less where the
@@ -394,12 +395,14 @@ class CNIRL(Learner):
         return torch.randint(n_steps, (int(self.effective_batch_size() or n_steps),), generator=self._generator)
 
     def _keep_signs(self) -> None:
-        """Clip the weights that ``structured`` signs back to their modality's sign (a projected step)."""
+        """Clip the weights that ``structured`` signs back to their modality's sign and into
+        ``[SIGNED_FLOOR, SIGNED_CEILING]`` of it (a projected step)."""
         if self._theta_sign is None:
             return
         with torch.no_grad():
-            below = (self._theta_sign != 0) & (self._theta_sign * self.theta < SIGNED_FLOOR)
-            self.theta.copy_(torch.where(below, self._theta_sign * SIGNED_FLOOR, self.theta))
+            signed = self._theta_sign != 0
+            size = (self._theta_sign * self.theta).clamp(SIGNED_FLOOR, SIGNED_CEILING)
+            self.theta.copy_(torch.where(signed, self._theta_sign * size, self.theta))
 
     def _adam_step(self) -> None:
         """Adam's step; with ``signed_steps=multiplicative`` a signed weight ``w = sign * exp(u)`` takes Adam's step on
