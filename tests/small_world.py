@@ -9,7 +9,8 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from paths import ROOT
+
 
 SMALL_PARTY = """\
 # The cocktail party on a 6 x 6 grid: fast enough to train in a test.

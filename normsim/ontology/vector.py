@@ -6,7 +6,7 @@ rules for 5-50 entities every step needs one evaluation for all of them: here na
 numpy arrays with one value per row (per instance of an entity kind), and an expression
 compiles once into a tree of small closures over numpy operations.
 
-Same semantics as the ``cel`` package on the subset below (``tests/test_vector.py``
+Same semantics as the ``cel`` package on the subset below (``tests/ontology/test_vector.py``
 checks this row by row against ``cel``), with CEL's strict static typing checked at
 compile time:
 
