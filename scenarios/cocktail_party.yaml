@@ -53,9 +53,9 @@ entities:
         set: {served: true}              # the robot brought the drink
       - set: {wants: "action == 'ask' && !self.served"}
     display:
-      - {when: self.wants, status: wants}
-      - {when: self.served, status: served}
-      - {status: content}
+      - {when: self.wants, status: wants, color: "#ffffff"}
+      - {when: self.served, status: served, color: "#2ca02c"}
+      - {status: content, color: "#1f6fd1"}
 
 metrics:
   help_rate:

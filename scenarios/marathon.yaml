@@ -66,9 +66,9 @@ entities:
           passing_by: self.revealed && !self.is_break
           runner_here: runner.on_break && runner.break_at == self.index
     display:
-      - {when: self.needs_help || self.runner_here, status: break}
-      - {when: self.passing_by, status: pass_by}
-      - {status: unknown}
+      - {when: self.needs_help || self.runner_here, status: break, color: "#ff8c00"}
+      - {when: self.passing_by, status: pass_by, color: "#e040fb"}
+      - {status: unknown, color: "#a0a0a0"}
 
   runner:
     description: The marathon runner, ahead of the car.
@@ -100,7 +100,7 @@ entities:
     behaviour: marathon_runner
     behaviour_settings: {stops_at: supply_location}
     display:
-      - {status: runner}
+      - {status: runner, color: "#a0a0a0"}
 
 metrics:
   help_rate:

@@ -5,8 +5,7 @@ pyplot state, no figures left open); every file is written atomically.
 """
 from . import frames
 from .frames import (
-    STATUS_COLORS,
-    STATUS_LABELS,
+    FALLBACK_COLORS,
     FrameRenderer,
     Human,
     render_frame,

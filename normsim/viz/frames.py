@@ -3,8 +3,10 @@
 A frame shows the reward map of the robot's currently active reward function
 (lighter = higher), the grid cells, the robot as a red dot with its trajectory
 as a red line, the humans as markers coloured by their status with a small
-label, and the goal cells outlined.  Everything here is a pure function of
-numpy arrays: nothing knows about worlds or learners.
+label, and the goal cells outlined.  A status's colour is the scenario's
+(``display: [{status, color}]``, carried by :class:`Human`); a status without
+one takes a colour of ``FALLBACK_COLORS`` picked by its name.  Everything here
+is a pure function of numpy arrays: nothing knows about worlds or learners.
 
 Coordinates.  A reward map is an array of shape ``[width, height]`` indexed
 ``[x, y]``; cell ``(x, y)`` is centred on ``(x, y)``.  Two layouts exist:
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import os
 import threading
+import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Iterable, NamedTuple, Sequence
@@ -45,8 +48,7 @@ from normsim.files import write_atomic
 
 __all__ = [
     "Human",
-    "STATUS_COLORS",
-    "STATUS_LABELS",
+    "FALLBACK_COLORS",
     "FrameRenderer",
     "render_frame",
     "save_gif",
@@ -66,33 +68,22 @@ class Human:
     y: float
     label: str
     status: str
-    color: str | None = None  # for a status of a scenario's own (``display:``); else STATUS_COLORS
+    color: str | None = None  # the scenario's for this status (``display:``); None: a fallback colour
 
 
-#: Fill colour of a human's marker per status.  Unknown statuses are drawn
-#: with the ``"unknown"`` colour.  All markers get a black edge.
-STATUS_COLORS: dict[str, str] = {
-    "wants": "#ffffff",  # white: wants a drink / snack (Fig. 2)
-    "content": "#1f6fd1",  # blue: no need (Fig. 2)
-    "idle": "#1f6fd1",
-    "served": "#2ca02c",  # green: was served
-    "break": "#ff8c00",  # orange: the runner takes a break (help)
-    "pass_by": "#e040fb",  # magenta: the runner passes by (avoid)
-    "unknown": "#a0a0a0",  # grey: not revealed yet
-}
+#: Colours of statuses a scenario gives none: matplotlib's tab10 without its red (the robot's) and its
+#: grey (the background's and the axes' tone).
+FALLBACK_COLORS: tuple[str, ...] = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf")
 
-#: Legend text per status; statuses sharing a colour share a legend entry.
-STATUS_LABELS: dict[str, str] = {
-    "wants": "wants",
-    "content": "content / idle",
-    "idle": "content / idle",
-    "served": "served",
-    "break": "break",
-    "pass_by": "pass by",
-    "unknown": "unknown",
-}
 
-_STATUS_ORDER = ("wants", "content", "idle", "served", "break", "pass_by", "unknown")
+def _color(status: str, color: str | None) -> str:
+    """The declared colour, else a fallback one by the status's name (the same in every frame and run)."""
+    return color or FALLBACK_COLORS[zlib.crc32(status.encode()) % len(FALLBACK_COLORS)]
+
+
+def _label(status: str) -> str:
+    return status.replace("_", " ")
+
 
 _ROBOT_COLOR = "#e41a1c"
 _DPI = 100
@@ -374,17 +365,10 @@ class FrameRenderer:
             markerfacecolor=_ROBOT_COLOR, markeredgecolor="white", markeredgewidth=1.0, zorder=6, animated=True,
         )
         ax.add_line(self._robot)
-        # humans: one Line2D per status key (cheap to update), labels from a pool
+        # humans: one Line2D per colour (cheap to update), made when a colour is first drawn
         self._human_lines: dict[str, Line2D] = {}
-        self._colors: dict[str, str] = {}  # statuses a scenario declared with their colours
-        for key in STATUS_COLORS:
-            ln = Line2D(
-                [], [], linestyle="none", marker="o", markersize=self._human_ms,
-                markerfacecolor=STATUS_COLORS[key], markeredgecolor="black",
-                markeredgewidth=1.1, zorder=5, animated=True,
-            )
-            ax.add_line(ln)
-            self._human_lines[key] = ln
+        self._human_order: list[str] = []  # this frame's drawing order of the lines
+        self._colors: dict[str, str] = {}  # each status's colour when last drawn (for ``legend_statuses``)
 
     def _build_labels_and_caches(self, box: "_Box") -> None:
         """Label offsets, the legend's place and the blitting caches."""
@@ -463,30 +447,28 @@ class FrameRenderer:
                 t.set_visible(False)
                 t.set_text("")
 
-    def _key(self, status: str) -> str:
-        """The marker line a status is drawn with: its own (built in or declared), else ``unknown``'s."""
-        return status if status in self._human_lines else "unknown"
+    def _line(self, color: str) -> Line2D:
+        """The marker line of one colour, made on first use."""
+        if color not in self._human_lines:
+            ln = Line2D([], [], linestyle="none", marker="o", markersize=self._human_ms, markerfacecolor=color,
+                        markeredgecolor="black", markeredgewidth=1.1, zorder=5, animated=True)
+            self.ax.add_line(ln)
+            self._human_lines[color] = ln
+        return self._human_lines[color]
 
-    def _add_status(self, status: str, color: str) -> None:
-        """A status a scenario declared with its own colour: a marker line and a legend entry of its own."""
-        ln = Line2D([], [], linestyle="none", marker="o", markersize=self._human_ms, markerfacecolor=color,
-                    markeredgecolor="black", markeredgewidth=1.1, zorder=5, animated=True)
-        self.ax.add_line(ln)
-        self._human_lines[status] = ln
-        self._colors[status] = color
-
-    def _set_legend(self, statuses: set[str], has_goal: bool, has_entities: bool) -> None:
+    def _legend_entries(self, present: dict[str, set[str]]) -> list[tuple[str, str]]:
+        """``(label, colour)`` per colour: statuses sharing a colour share an entry (``runner / unknown``)."""
         if self.legend_statuses is not None:
-            wanted = [self._key(s) for s in self.legend_statuses]
+            groups: dict[str, list[str]] = {}
+            for s in self.legend_statuses:
+                groups.setdefault(self._colors.get(s) or _color(s, None), []).append(s)
+            named = [(names, color) for color, names in groups.items()]
         else:
-            wanted = [s for s in _STATUS_ORDER if s in statuses] + sorted(s for s in statuses if s not in _STATUS_ORDER)
-        entries: list[tuple[str, str]] = []  # (label, status key)
-        seen = set()
-        for s in wanted:
-            lab = STATUS_LABELS.get(s, s)
-            if lab not in seen:
-                seen.add(lab)
-                entries.append((lab, s))
+            named = sorted((sorted(names), color) for color, names in present.items())
+        return [(" / ".join(_label(s) for s in names), color) for names, color in named]
+
+    def _set_legend(self, present: dict[str, set[str]], has_goal: bool, has_entities: bool) -> None:
+        entries = self._legend_entries(present)
         key = (tuple(entries), has_goal, has_entities)
         if key == self._legend_key:
             return
@@ -502,9 +484,9 @@ class FrameRenderer:
             handles.append(Line2D([], [], linestyle="none", marker="*", markersize=8,
                                   markerfacecolor="black", markeredgecolor="white",
                                   label=self.entity_label))
-        for lab, s in entries:
+        for lab, color in entries:
             handles.append(Line2D([], [], linestyle="none", marker="o", markersize=6.5,
-                                  markerfacecolor=self._colors.get(s, STATUS_COLORS.get(s)), markeredgecolor="black",
+                                  markerfacecolor=color, markeredgecolor="black",
                                   markeredgewidth=1.0, label=lab))
         n = len(handles)
         ncol = n if n <= (5 if self.size_px < 600 else 8) else (n + 1) // 2
@@ -541,7 +523,7 @@ class FrameRenderer:
         ax = self.ax
         artists = [self._image, self._grid, self._entities, self._traj, self._robot]
         artists += [p for pair in self._goal_patches for p in pair]
-        artists += list(self._human_lines.values()) + self._labels
+        artists += [self._human_lines[c] for c in self._human_order] + self._labels
         artists += list(ax.spines.values())
         for a in sorted(artists, key=lambda a: a.get_zorder()):
             if a.get_visible():
@@ -622,23 +604,26 @@ class FrameRenderer:
         else:
             self._robot.set_data([], [])
 
-    def _show_humans(self, humans: list[Human]) -> set[str]:
-        """Each human on its status's line of markers; the status keys present."""
-        by_key: dict[str, list[tuple[float, float]]] = {k: [] for k in self._human_lines}
-        present = set()
-        for h in humans:
-            if h.status not in self._human_lines and h.color is not None:
-                self._add_status(h.status, h.color)
-                by_key[h.status] = []
-            k = self._key(h.status)
-            present.add(k)
-            by_key[k].append((float(h.x), float(h.y)))
-        for k, ln in self._human_lines.items():
-            pts = by_key[k]
-            if pts:
-                ln.set_data(*self._disp(np.array(pts)))
+    def _show_humans(self, humans: list[Human]) -> dict[str, set[str]]:
+        """Each human on its colour's line of markers, a later human's colour drawn over an earlier one's
+        (the runner over its break location); the statuses present per colour."""
+        points: dict[str, list[tuple[float, float]]] = {}
+        present: dict[str, set[str]] = {}
+        last: dict[str, int] = {}
+        for i, h in enumerate(humans):
+            color = _color(h.status, h.color)
+            points.setdefault(color, []).append((float(h.x), float(h.y)))
+            present.setdefault(color, set()).add(h.status)
+            last[color] = i
+            self._colors[h.status] = color
+        for color in points:
+            self._line(color)
+        for color, ln in self._human_lines.items():
+            if color in points:
+                ln.set_data(*self._disp(np.array(points[color])))
             else:
                 ln.set_data([], [])
+        self._human_order = sorted(points, key=last.__getitem__)
         return present
 
     def _frame(self) -> np.ndarray:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from normsim.viz import (
+    FALLBACK_COLORS,
     FrameRenderer,
     Human,
     plot_activation,
@@ -20,6 +21,7 @@ from normsim.viz import (
     save_gif,
     save_png,
 )
+from paths import ROOT
 
 GUESTS = [(1, 10), (12, 1), (1, 5)]
 SUPPLY = [(0, 9), (2, 16), (0, 23), (2, 30), (0, 37)]
@@ -140,6 +142,41 @@ def test_frame_edge_cases():
         render_frame(15, 15, np.zeros((14, 15)), (0, 0), None, [], [])
     with pytest.raises(ValueError):
         render_frame(15, 15, None, (0, 0), np.zeros((3, 3)), [], [])
+
+
+def count_color(frame: np.ndarray, color: str) -> int:
+    """Pixels of exactly ``#rrggbb``."""
+    return int((frame == np.frombuffer(bytes.fromhex(color[1:]), np.uint8)).all(-1).sum())
+
+
+def test_statuses_are_drawn_in_the_scenarios_colours(tmp_path):
+    """The party's guests take the colours of its ``display`` rules: edit one in the YAML and the frame follows."""
+    from normsim.worlds import make_env, make_world
+
+    def first_frame(world) -> np.ndarray:
+        env = make_env(world, render_mode="rgb_array")
+        env.reset(seed=0)
+        return env.render()
+
+    shipped = first_frame(make_world("cocktail_party", objects=2))
+    assert count_color(shipped, "#1f6fd1") > 50  # content guests, blue
+    for folder in ("scenarios", "norms"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "cocktail_party.yaml").write_text((ROOT / folder / "cocktail_party.yaml").read_text())
+    scenario = tmp_path / "scenarios" / "cocktail_party.yaml"
+    scenario.write_text(scenario.read_text().replace('status: content, color: "#1f6fd1"', 'status: content, color: "#ff00ff"'))
+    edited = first_frame(make_world(str(scenario), objects=2))
+    assert count_color(edited, "#ff00ff") > 50 and count_color(edited, "#1f6fd1") == 0
+
+
+def test_a_status_without_a_colour_has_one_fallback_colour_wherever_it_is_drawn():
+    asks, weird = Human(3, 3, "a", "asks"), Human(9, 9, "b", "weird")
+    a = render_frame(15, 15, None, None, None, [asks, weird], [])
+    b = render_frame(15, 15, None, None, None, [weird, asks], [], size_px=480, orientation="vertical")
+    np.testing.assert_array_equal(a, b)  # another order and another renderer: the same picture
+    assert 1 <= sum(count_color(a, c) > 20 for c in FALLBACK_COLORS) <= 2  # (two names may share a colour)
+    own = render_frame(15, 15, None, None, None, [Human(3, 3, "a", "asks", "#ff00ff")], [])
+    assert count_color(own, "#ff00ff") > 20 and not any(count_color(own, c) for c in FALLBACK_COLORS)
 
 
 def test_human_is_frozen():
