@@ -47,7 +47,7 @@ def status_fields(world: World, kind: str | None) -> list[str]:
 
 def held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """The learned policy's own steps: states [T], contexts [T, C], per kind its entities' bool statuses [T, n, F]."""
-    from normsim.evaluation.rollout import LearnerPolicy, start_episode
+    from normsim.evaluation.rollout import LearnerPolicy, play
     from normsim.worlds import ROBOT, make_env, scripted_policy
 
     fields = {kind: status_fields(world, kind) for kind in world.kinds}
@@ -56,18 +56,13 @@ def held_out(world: World, learner: Any, episodes: int, seed: int) -> tuple[np.n
     humans = {agent: scripted_policy(env, agent) for agent in env.possible_agents[1:]}
     states, contexts = [], []
     statuses: dict[str, list[np.ndarray]] = {kind: [] for kind in world.kinds}
-    for e in range(episodes):
-        observations = start_episode(env, {ROBOT: robot, **humans}, seed, e)
-        while env.agents:
-            for kind, names in fields.items():
-                n, status = world.kinds[kind].count, env.status[kind]
-                statuses[kind].append(np.stack([np.asarray(status[f], bool).reshape(n) for f in names], axis=1)
-                                      if names else np.zeros((n, 0), bool))
-            states.append(env.state_index)
-            contexts.append(observations[ROBOT]["observation"][2:])
-            actions = {agent: humans[agent].act(observations[agent]) for agent in env.agents[1:]}
-            actions[ROBOT] = robot.act(observations[ROBOT])
-            observations, *_ = env.step(actions)
+    for _, observations, _ in play(env, {ROBOT: robot, **humans}, seed, episodes):
+        for kind, names in fields.items():
+            n, status = world.kinds[kind].count, env.status[kind]
+            statuses[kind].append(np.stack([np.asarray(status[f], bool).reshape(n) for f in names], axis=1)
+                                  if names else np.zeros((n, 0), bool))
+        states.append(env.state_index)
+        contexts.append(observations[ROBOT]["observation"][2:])
     T = len(states)
     return (np.asarray(states, np.int64), np.asarray(contexts, np.float32).reshape(T, -1),
             {kind: np.asarray(rows, bool).reshape(T, world.kinds[kind].count, len(fields[kind]))

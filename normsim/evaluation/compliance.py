@@ -56,7 +56,7 @@ from typing import Any, Callable
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
-from normsim.evaluation.rollout import start_episode
+from normsim.evaluation.rollout import CallablePolicy, play
 from normsim.evaluation.judging import NormMonitor, judged_step
 from normsim.worlds import ROBOT, NormEnv, World, make_world, scripted_policy
 
@@ -106,10 +106,6 @@ def audit(env: ComplianceWrapper, robot: Callable[[dict[str, np.ndarray]], int],
     """Run ``episodes`` episodes with ``robot(observation) -> action`` and scripted humans; the report."""
     inner: NormEnv = env.unwrapped
     humans = {agent: scripted_policy(inner, agent) for agent in inner.possible_agents[1:]}
-    for episode in range(episodes):
-        observations = start_episode(env, humans, seed, episode)  # rollout's stream: the same human plans
-        while env.agents:
-            actions = {agent: humans[agent].act(observations[agent]) for agent in env.agents[1:]}
-            actions[ROBOT] = int(robot(observations[ROBOT]))
-            observations, *_ = env.step(actions)
+    for _ in play(env, {ROBOT: CallablePolicy(robot), **humans}, seed, episodes):  # rollout's stream: the same human plans
+        pass  # the wrapper judges each step
     return env.report()

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Protocol
+from typing import Any, Callable, Iterator, Mapping, Protocol
 
 import numpy as np
 
@@ -82,6 +82,31 @@ def start_episode(env: Any, policies: Mapping[str, AgentPolicy], seed: int, epis
     for agent, policy in policies.items():
         policy.reset(inner, agent, np.random.default_rng([s, inner.possible_agents.index(agent)]))
     return observations
+
+
+class CallablePolicy:
+    """A robot given as ``act(observation) -> action`` (an SB3 model's predict, a lambda), as a policy."""
+
+    def __init__(self, act: Callable[[Any], int]):
+        self._act = act
+
+    def reset(self, env: NormEnv, agent: str, rng: np.random.Generator) -> None:
+        pass
+
+    def act(self, observation: Any) -> int:
+        return int(self._act(observation))
+
+
+def play(env: Any, policies: Mapping[str, AgentPolicy], seed: int, episodes: int) -> Iterator[tuple[int, dict, dict]]:
+    """Episodes 0 .. ``episodes - 1`` of ``seed``'s stream on ``env`` (a NormEnv or a wrapper of one: a
+    ComplianceWrapper judges as it steps), every agent acting by its policy: yields ``(episode, observations,
+    actions)`` before each joint action, which it then takes. The loop of ``audit`` and ``readout.held_out``."""
+    for episode in range(episodes):
+        observations = start_episode(env, policies, seed, episode)
+        while env.agents:
+            actions = {agent: policies[agent].act(observations[agent]) for agent in env.agents}
+            yield episode, observations, actions
+            observations, *_ = env.step(actions)
 
 
 def rollout(
