@@ -26,12 +26,12 @@ def _sha(*parts: bytes) -> str:
 
 
 def scenario_digest(scenario: Any) -> str:
-    """The resolved scenario (overrides applied) and the bytes of its norm file."""
+    """The resolved scenario (overrides applied, display colours left out) and the bytes of its norm file."""
     try:
         norms = read_regular(scenario.norms_path, MAX_NORM_BYTES)
     except FileRefused:
         norms = b""
-    return _sha(scenario.resolved_yaml().encode("utf-8"), norms)
+    return _sha(scenario.task_yaml().encode("utf-8"), norms)
 
 
 def demos_digest(demos: Any) -> str:

@@ -265,6 +265,28 @@ class Scenario(FrozenModel):
         """The effective scenario (overrides applied) as YAML, for provenance."""
         return dump_yaml(self.model_dump(mode="json"))
 
+    def task_yaml(self) -> str:
+        """``resolved_yaml`` with every display colour null: what provenance compares, since a colour changes no
+        episode (and so files from before the shipped scenarios declared colours still match)."""
+        return dump_yaml(_colourless(self.model_dump(mode="json")))
+
+
+def task_text(resolved: str) -> str:
+    """A stored ``resolved_yaml`` text in ``task_yaml``'s form (its display colours null); a text that does not
+    parse is returned as it is (so it matches no scenario)."""
+    try:
+        return dump_yaml(_colourless(parse_yaml(resolved, file="stored scenario").data))
+    except OntologyError:
+        return resolved
+
+
+def _colourless(data: Any) -> Any:
+    for kind in (data.get("entities") or {}).values() if isinstance(data, dict) else ():
+        for rule in kind.get("display") or ():
+            if isinstance(rule, dict) and "color" in rule:
+                rule["color"] = None
+    return data
+
 
 def _duplicates(values: list[str] | tuple[str, ...], path: NodePath, what: str, member: str | None = None) -> list[tuple[NodePath, str]]:
     seen: set[str] = set()

@@ -21,6 +21,7 @@ from normsim.evaluation.rollout import LearnerPolicy
 from normsim.files import FileRefused, folder_lock, lock_holder, write_atomic
 from normsim.learners import Learner
 from normsim.learners.state import clone_tree
+from normsim.ontology.scenarios import task_text
 from normsim.progress import progress
 from normsim.training.evaluation import evaluate_policy
 from normsim.training.folder import (MODEL_FILES, MODEL_FORMAT, load_checkpoint, non_finite, read_metrics, read_model_info,
@@ -70,7 +71,7 @@ def check_provenance(demos: Demonstrations, world: World, source: str = "demonst
         raise DemonstrationsError(f"made with other scenario settings or norm files (digest {recorded['scenario_digest']}, "
                                   f"this scenario's {digest}); pass --force to train on them anyway",
                                   file=source, field="scenario_digest")
-    if not force and demos.scenario and demos.scenario != world.scenario.resolved_yaml():
+    if not force and demos.scenario and task_text(demos.scenario) != world.scenario.task_yaml():
         # the digest says these settings, the scenario text stored beside it says others: one of them was edited
         raise DemonstrationsError("the scenario text stored with the demonstrations differs from this scenario's, though "
                                   "their digest says otherwise (an edited file?); pass --force to train on them anyway",
