@@ -281,8 +281,11 @@ def task_text(resolved: str) -> str:
 
 
 def _colourless(data: Any) -> Any:
-    for kind in (data.get("entities") or {}).values() if isinstance(data, dict) else ():
-        for rule in kind.get("display") or ():
+    """``data`` with its display colours null, in place; a stored text of another shape is left as it is."""
+    entities = data.get("entities") if isinstance(data, dict) else None
+    for kind in entities.values() if isinstance(entities, dict) else ():
+        rules = kind.get("display") if isinstance(kind, dict) else None
+        for rule in rules if isinstance(rules, list) else ():
             if isinstance(rule, dict) and "color" in rule:
                 rule["color"] = None
     return data

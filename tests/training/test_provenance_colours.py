@@ -57,3 +57,5 @@ def test_files_from_before_the_colours_keep_their_digest():
     old = dataclasses.replace(_recorded(world, 1), scenario=before)
     check_provenance(old, world)
     assert task_text("{not: [yaml") == "{not: [yaml"  # a garbled stored text matches no scenario
+    for odd in ("entities: {guest: 3}", "entities: [1]", "entities: {guest: {display: 7}}", "- 1", "7"):
+        assert task_text(odd) != before  # a stored text of another shape: no crash, and no match
