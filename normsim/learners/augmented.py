@@ -101,11 +101,13 @@ class ContextModel:
 
     @property
     def n_entities(self) -> int:
-        return self.transitions.shape[0]
+        """N, the entities whose context rows make up a context."""
+        return len(self.transitions)
 
     @property
     def n_values(self) -> int:
-        return self.values.shape[0]
+        """k, the distinct context rows any one entity was seen with."""
+        return len(self.values)
 
     @property
     def n_contexts(self) -> int:
@@ -473,16 +475,14 @@ class AugmentedLearner(Learner):
     Abstract (no ``name``): the registry lists only its concrete subclasses. The augmented
     MDP is estimated from the demonstrations in ``setup`` and saved in ``state_dict`` (its
     context model), so a loaded learner can act without demonstrations.
-    """
 
-    setting_help: ClassVar[dict[str, str]] = {
-        "representation": "the augmented MDP's transitions: sparse (a matrix) or factored (per entity)",
-        "pseudo_count": "add-k smoothing of the context model's counts",
-        "max_states": "refuse an augmented MDP of more cell x context states",
-        "max_gib": "refuse transitions that need more memory (GiB)",
-        "dtype": "float64 or float32 tensors",
-    }
-    setting_bounds: ClassVar[dict[str, str]] = {"pseudo_count": "> 0", "max_states": ">= 1", "max_gib": "> 0"}
+    Settings:
+        representation: the augmented MDP's transitions: sparse (a matrix) or factored (per entity)
+        pseudo_count (> 0): add-k smoothing of the context model's counts
+        max_states (>= 1): refuse an augmented MDP of more cell x context states
+        max_gib (> 0): refuse transitions that need more memory (GiB)
+        dtype: float64 or float32 tensors
+    """
 
     def __init__(self, problem: LearningProblem, own: dict[str, Any], *, seed: int = 0, representation: str = "sparse",
                  pseudo_count: float = 1.0, max_states: int = DEFAULT_MAX_STATES,
@@ -629,18 +629,15 @@ class LinearContextRewardLearner(AugmentedLearner):
 
     Subclasses define ``_solve(record, init) -> Q`` and ``train_step``; this class owns the
     parameters, the warm start of the soft value iteration, acting, and the checkpoint.
-    """
 
-    setting_help: ClassVar[dict[str, str]] = {
-        "lr": "Adam step size of the reward weights",
-        "l2": "L2 penalty on the weights",
-        "theta_init": "standard deviation of the weights' random start (0: all zero)",
-        "vi_tol": "tolerance of the soft value iteration",
-        "vi_max_iter": "most value-iteration steps per solve",
-        "anderson": "Anderson (secant) memory of the value iteration (0: plain sweeps)",
-    }
-    setting_bounds: ClassVar[dict[str, str]] = {"lr": "> 0", "l2": ">= 0", "vi_tol": "> 0", "vi_max_iter": ">= 1",
-                                                "anderson": ">= 0"}
+    Settings:
+        lr (> 0): Adam step size of the reward weights
+        l2 (>= 0): L2 penalty on the weights
+        theta_init: standard deviation of the weights' random start (0: all zero)
+        vi_tol (> 0): tolerance of the soft value iteration
+        vi_max_iter (>= 1): most value-iteration steps per solve
+        anderson (>= 0): Anderson (secant) memory of the value iteration (0: plain sweeps)
+    """
 
     def __init__(self, problem: LearningProblem, own: dict[str, Any], *, seed: int = 0, lr: float = 0.05,
                  l2: float = 0.0, theta_init: float = 0.0, vi_tol: float = 1e-6, vi_max_iter: int = 1000,

@@ -30,11 +30,12 @@ ENTRY_POINT_GROUP = plugins.LEARNERS
 
 
 class Learner(abc.ABC):
-    """One IRL method. Subclasses set ``name`` and ``description`` and take their
-    hyperparameters as keyword arguments (an unknown one is a ``TypeError``)."""
+    """One IRL method. Subclasses set ``name``, say what they are in their docstring's first line (or
+    ``description``) and take their hyperparameters as keyword arguments (an unknown one is a
+    ``TypeError``), each documented in the docstring's ``Settings:`` section (normsim.learners.settings)."""
 
     name: ClassVar[str]
-    description: ClassVar[str]  # one line, shown by `normsim learners`
+    description: ClassVar[str]  # one line, shown by `normsim learners`: the docstring's first, unless set
     state_format: ClassVar[str] = ""  # the checkpoint envelope's name, e.g. "normsim.cnirl" (see envelope())
     state_version: ClassVar[int] = 1
     # What each constructor keyword means, for `normsim learners NAME` (names, types and defaults come
@@ -43,6 +44,11 @@ class Learner(abc.ABC):
     # The numeric settings' bounds (``"> 0"``, ``">= 1"``: an operator and a number), checked before the
     # learner is built and listed with the type; subclasses add theirs, merged over the bases.
     setting_bounds: ClassVar[dict[str, str]] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "description" not in vars(cls) and cls.__doc__:
+            cls.description = inspect.cleandoc(cls.__doc__).splitlines()[0]
 
     @classmethod
     def settings(cls) -> list:

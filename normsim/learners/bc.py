@@ -29,17 +29,18 @@ ENCODINGS = ("onehot", "xy", "both")
 
 
 class BehaviouralCloning(Learner):
+    """Context-conditioned behavioural cloning: an MLP on (state, activation features) -> masked action logits
+
+    Settings:
+        hidden (>= 1): hidden layer widths of the policy network
+        lr (> 0): Adam step size
+        l2 (>= 0): L2 penalty on the weights
+        batch_size (>= 1): demonstration steps per minibatch
+        state_encoding: how the cell is fed: onehot, xy (scaled coordinates) or both
+    """
+
     name: ClassVar[str] = "bc"
-    description: ClassVar[str] = "Context-conditioned behavioural cloning: an MLP on (state, activation features) -> masked action logits"
     state_format: ClassVar[str] = "normsim.bc"
-    setting_help: ClassVar[dict[str, str]] = {
-        "hidden": "hidden layer widths of the policy network",
-        "lr": "Adam step size",
-        "l2": "L2 penalty on the weights",
-        "batch_size": "demonstration steps per minibatch",
-        "state_encoding": "how the cell is fed: onehot, xy (scaled coordinates) or both",
-    }
-    setting_bounds: ClassVar[dict[str, str]] = {"hidden": ">= 1", "lr": "> 0", "l2": ">= 0", "batch_size": ">= 1"}
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, hidden: tuple[int, ...] = (64, 64),
                  lr: float = 3e-3, l2: float = 1e-5, batch_size: int = 512, state_encoding: str = "both") -> None:

@@ -47,22 +47,22 @@ _ESTIMATES = ("map", "mean")
 
 
 class BIRL(AugmentedLearner):
+    """Bayesian IRL (PolicyWalk MCMC with policy iteration) on the context-augmented MDP
+
+    Settings:
+        delta (> 0): grid step of the reward weights (one proposal moves one weight by +-delta)
+        r_max (> 0): the weights stay in [-r_max, r_max]
+        prior: uniform (on the box) or gaussian (prior_std, zero mean)
+        prior_std (> 0): standard deviation of the gaussian prior
+        estimate: map: the most likely point seen; mean: the chain's running mean
+        proposals_per_step (>= 1): MCMC proposals per iteration
+        init: the chain's start: random (a grid point) or zero
+        eval_tol (> 0): tolerance of each policy evaluation (BiCGSTAB)
+        max_policy_rounds (>= 1): most policy-iteration rounds per proposal
+    """
+
     name: ClassVar[str] = "birl"
-    description: ClassVar[str] = "Bayesian IRL (PolicyWalk MCMC with policy iteration) on the context-augmented MDP"
     state_format: ClassVar[str] = "normsim.birl"
-    setting_help: ClassVar[dict[str, str]] = {
-        "delta": "grid step of the reward weights (one proposal moves one weight by +-delta)",
-        "r_max": "the weights stay in [-r_max, r_max]",
-        "prior": "uniform (on the box) or gaussian (prior_std, zero mean)",
-        "prior_std": "standard deviation of the gaussian prior",
-        "estimate": "map: the most likely point seen; mean: the chain's running mean",
-        "proposals_per_step": "MCMC proposals per iteration",
-        "init": "the chain's start: random (a grid point) or zero",
-        "eval_tol": "tolerance of each policy evaluation (BiCGSTAB)",
-        "max_policy_rounds": "most policy-iteration rounds per proposal",
-    }
-    setting_bounds: ClassVar[dict[str, str]] = {"delta": "> 0", "r_max": "> 0", "prior_std": "> 0", "proposals_per_step": ">= 1",
-                                                "eval_tol": "> 0", "max_policy_rounds": ">= 1"}
 
     def __init__(self, problem: LearningProblem, *, seed: int = 0, delta: float = 0.5, r_max: float = 4.0,
                  prior: str = "uniform", prior_std: float = 2.0, estimate: str = "map", proposals_per_step: int = 1, init: str = "random",

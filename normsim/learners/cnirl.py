@@ -153,30 +153,29 @@ def reward_structure(problem: LearningProblem) -> tuple[np.ndarray, np.ndarray]:
 
 
 class CNIRL(Learner):
+    """Context-sensitive norm IRL: K+1 linear rewards, an MLP activation over them, one batched soft VI per step
+
+    Settings:
+        lr_theta (> 0): Adam step size of the reward weights theta
+        lr_alpha (> 0): Adam step size of the activation network
+        l2 (>= 0): L2 penalty on every parameter
+        hidden (>= 1): hidden layer widths of the activation network
+        nonlinearity: the activation network's nonlinearity (tanh, relu, ...)
+        theta_init: standard deviation of the reward weights' random start
+        dtype: float64 or float32 tensors
+        vi_tol (> 0): tolerance of the soft value iteration
+        adjoint_tol (> 0): tolerance of the gradient's (adjoint) solve
+        vi_max_iter (>= 1): most value-iteration steps per solve
+        anderson (>= 0): Anderson (secant) memory of the value iteration (0: plain sweeps)
+        extrapolate: warm-start each solve from the last two, extrapolated
+        structured: the norm file as a prior: own-entity features only, signs by modality
+        batch_size: demonstration steps per minibatch (null: the full batch)
+        activation: joint: one network over the whole context; per_entity: one per entity kind
+        signed_steps: structured: a signed weight's Adam step, multiplicative (on its log) or additive
+    """
+
     name: ClassVar[str] = "cnirl"
-    description: ClassVar[str] = "Context-sensitive norm IRL: K+1 linear rewards, an MLP activation over them, one batched soft VI per step"
     state_format: ClassVar[str] = "normsim.cnirl"
-    setting_help: ClassVar[dict[str, str]] = {
-        "lr_theta": "Adam step size of the reward weights theta",
-        "lr_alpha": "Adam step size of the activation network",
-        "l2": "L2 penalty on every parameter",
-        "hidden": "hidden layer widths of the activation network",
-        "nonlinearity": "the activation network's nonlinearity (tanh, relu, ...)",
-        "theta_init": "standard deviation of the reward weights' random start",
-        "dtype": "float64 or float32 tensors",
-        "vi_tol": "tolerance of the soft value iteration",
-        "adjoint_tol": "tolerance of the gradient's (adjoint) solve",
-        "vi_max_iter": "most value-iteration steps per solve",
-        "anderson": "Anderson (secant) memory of the value iteration (0: plain sweeps)",
-        "extrapolate": "warm-start each solve from the last two, extrapolated",
-        "structured": "the norm file as a prior: own-entity features only, signs by modality",
-        "batch_size": "demonstration steps per minibatch (null: the full batch)",
-        "activation": "joint: one network over the whole context; per_entity: one per entity kind",
-        "signed_steps": "structured: a signed weight's Adam step, multiplicative (on its log) or additive",
-    }
-    setting_bounds: ClassVar[dict[str, str]] = {"lr_theta": "> 0", "lr_alpha": "> 0", "l2": ">= 0", "hidden": ">= 1",
-                                                "vi_tol": "> 0", "adjoint_tol": "> 0", "vi_max_iter": ">= 1",
-                                                "anderson": ">= 0"}
 
     def __init__(
         self,

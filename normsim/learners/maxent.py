@@ -40,13 +40,15 @@ from normsim.core.problem import LearningProblem
 
 
 class MaxEntIRL(LinearContextRewardLearner):
+    """MaxEnt-style IRL on the context-augmented MDP (stationary discounted policy, feature matching, one reward per context)
+
+    Settings:
+        horizon: steps of the visitation count (null: the longest demonstration + 1)
+        discount_visitation: count step t with weight gamma^t instead of 1
+    """
+
     name: ClassVar[str] = "maxent"
-    description: ClassVar[str] = "MaxEnt-style IRL on the context-augmented MDP (stationary discounted policy, feature matching, one reward per context)"
     state_format: ClassVar[str] = "normsim.maxent"
-    setting_help: ClassVar[dict[str, str]] = {
-        "horizon": "steps of the visitation count (null: the longest demonstration + 1)",
-        "discount_visitation": "count step t with weight gamma^t instead of 1",
-    }
 
     def __init__(self, problem: LearningProblem, *, horizon: int | None = None, discount_visitation: bool = False,
                  **hyperparameters: Any) -> None:

@@ -20,8 +20,9 @@ from normsim.core.problem import LearningProblem
 
 
 class MLIRL(LinearContextRewardLearner):
+    """Maximum-likelihood IRL on the context-augmented MDP (one linear reward per context)"""
+
     name: ClassVar[str] = "mlirl"
-    description: ClassVar[str] = "Maximum-likelihood IRL on the context-augmented MDP (one linear reward per context)"
     state_format: ClassVar[str] = "normsim.mlirl"
 
     def __init__(self, problem: LearningProblem, **hyperparameters: Any) -> None:

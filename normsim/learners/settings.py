@@ -1,14 +1,17 @@
 """A learner's settings (its ``--hp`` names): read from the class, so plug-ins describe themselves too.
 
 The names, types and defaults are the keyword arguments of the learner's constructors (its own
-and its bases'), as Python declares them; the meanings are the class's ``setting_help`` and the
-bounds its ``setting_bounds`` (each merged over its bases). ``normsim learners NAME`` prints them;
-``unknown_setting`` words a typo.
+and its bases'), as Python declares them; the meanings and bounds are what the class documents, in a
+``Settings:`` section of its docstring (one line a setting, ``name (bound): meaning``, the bound
+optional, a longer meaning continued on deeper-indented lines) or in ``setting_help`` /
+``setting_bounds`` dicts; each is merged over the bases, a subclass's word winning.
+``normsim learners NAME`` prints them; ``unknown_setting`` words a typo.
 """
 from __future__ import annotations
 
 import difflib
 import inspect
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,7 +29,7 @@ class Setting:
 
 def learner_settings(cls: type) -> list[Setting]:
     """Every setting of ``cls``: the class's own first, then those its bases add."""
-    help_texts, bounds = _merged(cls, "setting_help"), _merged(cls, "setting_bounds")
+    help_texts, bounds = declared(cls, "setting_help"), declared(cls, "setting_bounds")
     found: dict[str, Setting] = {}
     for klass in cls.__mro__:
         init = klass.__dict__.get("__init__")
@@ -43,12 +46,45 @@ def learner_settings(cls: type) -> list[Setting]:
     return list(found.values())
 
 
-def _merged(cls: type, table: str) -> dict[str, str]:
-    """The class attribute ``table`` (a dict) of ``cls`` merged over its bases' (the subclass wins)."""
+def declared(cls: type, table: str) -> dict[str, str]:
+    """Each class's documented ``table`` ("setting_help" or "setting_bounds": its docstring's section, then
+    the dict of that name) merged over its bases' (the subclass wins)."""
     merged: dict[str, str] = {}
     for klass in reversed(cls.__mro__):
-        merged.update(getattr(klass, "__dict__", {}).get(table, {}))
+        own = vars(klass)
+        documented = documented_settings(own.get("__doc__"))
+        merged.update({name: entry[table == "setting_bounds"] for name, entry in documented.items()
+                       if table == "setting_help" or entry[1]})
+        merged.update(own.get(table, {}))
     return merged
+
+
+_ENTRY = re.compile(r"(?P<name>[A-Za-z_]\w*)(?:\s*\((?P<bound>[^)]*)\))?:\s*(?P<meaning>.*)")
+
+
+def documented_settings(doc: str | None) -> dict[str, tuple[str, str]]:
+    """``{name: (meaning, bound)}`` from the ``Settings:`` section of a docstring (empty without one)."""
+    lines = inspect.cleandoc(doc or "").splitlines()
+    if "Settings:" not in (line.strip() for line in lines):
+        return {}
+    start = [line.strip() for line in lines].index("Settings:")
+    header_indent = len(lines[start]) - len(lines[start].lstrip())
+    found: dict[str, tuple[str, str]] = {}
+    entry_indent, name = None, None
+    for line in lines[start + 1:]:
+        indent = len(line) - len(line.lstrip())
+        if not line.strip() or indent <= header_indent:
+            break
+        entry = _ENTRY.fullmatch(line.strip())
+        if entry and (entry_indent is None or indent == entry_indent):
+            entry_indent, name = indent, entry["name"]
+            found[name] = (entry["meaning"].strip(), (entry["bound"] or "").strip())
+        elif name is not None and indent > (entry_indent or 0):  # a meaning continued
+            meaning, bound = found[name]
+            found[name] = (f"{meaning} {line.strip()}", bound)
+        else:
+            raise ValueError(f"a Settings: line must read 'name (bound): meaning', got {line.strip()[:60]!r}")
+    return found
 
 
 def unknown_setting(cls: type, names: Any) -> str | None:

@@ -7,7 +7,7 @@ from typing import ClassVar
 import pytest
 
 from normsim.learners import Learner, available_learners
-from normsim.learners.settings import learner_settings, settings_table
+from normsim.learners.settings import declared, documented_settings, learner_settings, settings_table
 from normsim.training.hyperparameters import settings_problem
 from test_learner_contract import example_plugin
 
@@ -25,7 +25,7 @@ class Decaying(Learner):  # a plug-in: settings whose names the old guesses misr
 @pytest.mark.parametrize("name, cls", sorted({**available_learners(), "counting": example_plugin()}.items()))
 def test_every_declared_bound_names_a_setting_and_reads(name, cls):
     settings = {s.name: s for s in learner_settings(cls)}
-    bounds = {key: bound for klass in cls.__mro__ for key, bound in vars(klass).get("setting_bounds", {}).items()}
+    bounds = declared(cls, "setting_bounds")
     assert set(bounds) <= set(settings), f"{name} bounds settings it does not have: {set(bounds) - set(settings)}"
     for key, setting in settings.items():
         assert setting.bound == bounds.get(key, "")
@@ -53,3 +53,34 @@ def test_normsim_learners_lists_each_bound_with_its_type():
     rows = {line.split()[0]: line for line in settings_table(available_learners()["cnirl"])[2:-1]}
     assert " float > 0 " in rows["lr_theta"] and " int >= 1 " in rows["vi_max_iter"]
     assert " float " in rows["theta_init"] and ">" not in rows["theta_init"].split("  ")[1]
+
+
+class Documented(Learner):
+    """A learner of the tests, its settings documented where a reader looks first.
+
+    Settings:
+        window (>= 2): how many steps it averages over, a meaning long enough
+            to go on to a second line
+        momentum: no bound
+    """
+
+    name: ClassVar[str] = "documented"
+
+    def __init__(self, problem, *, seed: int = 0, window: int = 4, momentum: float = 0.5) -> None:
+        super().__init__(problem, seed=seed, window=window, momentum=momentum)
+
+
+def test_a_docstrings_settings_section_gives_meanings_bounds_and_the_description():
+    settings = {s.name: s for s in learner_settings(Documented)}
+    assert Documented.description == "A learner of the tests, its settings documented where a reader looks first."
+    assert settings["window"].meaning == "how many steps it averages over, a meaning long enough to go on to a second line"
+    assert (settings["window"].bound, settings["momentum"].bound, settings["momentum"].meaning) == (">= 2", "", "no bound")
+    assert settings_problem(Documented, {"window": 1}) == ("window", "must be >= 2, got 1")
+    with pytest.raises(ValueError, match="name \\(bound\\): meaning"):
+        documented_settings("One line.\n\n    Settings:\n        a sentence without a colon\n")
+
+
+@pytest.mark.parametrize("name, cls", sorted(available_learners().items()))
+def test_every_shipped_setting_has_a_meaning(name, cls):
+    assert cls.description and not cls.description.endswith(":")
+    assert all(s.meaning for s in learner_settings(cls)), [s.name for s in learner_settings(cls) if not s.meaning]

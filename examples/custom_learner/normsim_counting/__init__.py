@@ -7,12 +7,13 @@ from normsim.learners import Learner
 
 
 class CountingLearner(Learner):
+    """Example plug-in: smoothed action counts per (cell, context)
+
+    Settings:
+        smoothing (> 0): pseudo-count added to every valid action's count
+    """  # the bound is checked before the learner is built: an unseen context would divide by zero
+
     name: ClassVar[str] = "counting"
-    description: ClassVar[str] = "Example plug-in: smoothed action counts per (cell, context)"
-    # `normsim learners counting` lists each keyword below with its type and default, and this meaning.
-    setting_help: ClassVar[dict[str, str]] = {"smoothing": "pseudo-count added to every valid action's count"}
-    # checked before the learner is built (`--hp smoothing=0` is refused: an unseen context would divide by zero)
-    setting_bounds: ClassVar[dict[str, str]] = {"smoothing": "> 0"}
 
     def __init__(self, problem, *, seed: int = 0, smoothing: float = 0.1) -> None:
         super().__init__(problem, seed=seed, smoothing=smoothing)  # hyperparameters go to model.json
