@@ -49,8 +49,9 @@ def _read(fd: int, until: float) -> bytes:
     return out
 
 
-def _wait_for(fd: int, text: bytes, seconds: float) -> bytes:
-    seen, end = b"", time.monotonic() + seconds
+def _wait_for(fd: int, text: bytes, seconds: float, seen: bytes = b"") -> bytes:
+    """``seen`` and what the terminal shows next, until ``text`` is among them (it may be already)."""
+    end = time.monotonic() + seconds
     while text not in seen and time.monotonic() < end:
         seen += _read(fd, min(end, time.monotonic() + 0.5))
     return seen
@@ -75,7 +76,7 @@ def test_one_episode_in_the_terminal(tmp_path):
         for key in keys:
             os.write(fd, typed.get(key, key.encode()))
             screen += _read(fd, time.monotonic() + 0.05)
-        screen += _wait_for(fd, b"all episodes recorded", 60)
+        screen = _wait_for(fd, b"all episodes recorded", 60, screen)  # often shown while the keys were typed
         assert b"violated do_not_disturb on guest 1" in screen.replace(b"\x1b[1m", b"")  # (curses may bold it)
         os.write(fd, b"q")
         screen += _read(fd, time.monotonic() + 10)
