@@ -2,8 +2,10 @@
 
 Each case: 200 expert demonstrations (seed 0), CNIRL with its default settings for ``--iterations``, the export
 (``--episodes`` held-out episodes of the learned policy), ``validate --scenario`` of the exported file, then the
-learned policy and the exported norms' expert on ``--compare`` held-out episodes (``compare_exported``). Writes
-``--out`` (JSON: per case every metric of both, the largest gap, the exported norms' ids).
+learned policy and the exported norms' expert on ``--compare`` held-out episodes (``compare_exported``), with the
+scenario's own expert on the same episodes beside them. Writes ``--out`` (JSON: per case every metric of the three, the
+largest gap between the learned policy and the export, the exported norms' ids); a run of some ``--cases`` replaces
+those rows of an existing ``--out`` and keeps the others.
 
     nice -n 10 python benchmarks/export_generality.py --out benchmarks/results/export_generality.json
 """
@@ -25,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from normsim.demos import save_demonstrations
-    from normsim.evaluation.rollout import rollout
+    from normsim.evaluation.rollout import EVAL_SEED_OFFSET, rollout
     from normsim.export import compare_exported, export_norms
     from normsim.testing import random_scenario
     from normsim.training import TrainConfig, train
@@ -58,16 +60,22 @@ def main(argv: list[str] | None = None) -> int:
         exported = export_norms(work / "model", world, work / "learned.yaml", episodes=args.episodes)
         found = validate([str(exported.path)], scenario=str(world.scenario.source_path))
         rates = compare_exported(world, work / "model", exported.path, args.compare)
+        expert = rollout(world, episodes=args.compare, seed=EVAL_SEED_OFFSET).metrics  # compare_exported's episodes
         gaps = {k: abs(rates["exported"][k] - rates["learned"][k]) for k in rates["learned"]
                 if not (math.isnan(rates["learned"][k]) or math.isnan(rates["exported"][k]))}
         rows.append({"case": case, "validates": not found.problems, "problems": found.problems[:3],
-                     "norms": [n["id"] for n in exported.norms], "learned": rates["learned"], "exported": rates["exported"],
+                     "norms": [n["id"] for n in exported.norms], "learned": rates["learned"], "exported": rates["exported"], "expert": expert,
                      "largest_gap": max(gaps.values()) if gaps else None, "seconds": time.perf_counter() - start})
         print(json.dumps(rows[-1]), flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     command = " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
-    out.write_text(json.dumps({"command": command, "settings": vars(args), "rows": rows}, indent=1) + "\n")
+    before = json.loads(out.read_text()) if out.exists() else {"rows": []}
+    kept = [row for row in before["rows"] if row["case"] not in args.cases]
+    rows = sorted(kept + rows, key=lambda row: CASES.index(row["case"]) if row["case"] in CASES else len(CASES))
+    runs = before.get("runs", [{"command": before["command"], "settings": before["settings"]}] if "command" in before else [])
+    out.write_text(json.dumps({"runs": [*runs, {"command": command, "settings": vars(args)}], "rows": rows,
+                               **({"note": before["note"]} if "note" in before else {})}, indent=1) + "\n")
     return 0
 
 

@@ -53,8 +53,9 @@ Sanction (scale: the expert's beta is not the learner's)
        matches behaviour directly (each candidate is one batched soft VI: an instance's Q
        depends only on its own sanction).
 
-    ``applies``, ``target``, ``for_each``, ``authority`` and ``priority`` come from the
-    original norm of that form (they are not learned). The header records the fit: the
+    ``applies``, ``target``, ``for_each``, ``authority``, ``priority`` and an obligation's ``deadline``
+    come from the original norm of that form (they are not learned: a deadline counts steps the
+    context does not show). The header records the fit: the
     log-likelihood before and after calibration and the learned policy's own (its
     negative entropy, the best any expert could reach).
 """
@@ -251,6 +252,7 @@ def _norm_entry(x: dict[str, Any], originals: dict, u0: np.ndarray, learner_name
         "activation": x["condition"], "deactivation": x["deactivation"],
         "sanction": float(ratio) if ratio > min_sanction else 1.0,  # the closed form; calibrated below
         "authority": (same or norm).authority, "priority": (same or norm).priority,
+        **({"deadline": same.deadline} if same is not None and same.deadline is not None else {}),
     }
 
 

@@ -112,3 +112,22 @@ def test_scale_benchmark_refuses_a_baseline_that_is_no_commit(monkeypatch, capsy
     assert run(load("cnirl_scale"), monkeypatch, "--objects", "1", "--baseline", "no-such-ref-anywhere",
                "--out", str(tmp_path / "s.json")) == 2
     assert "not a commit of this repository" in capsys.readouterr().err
+
+
+def test_export_stalls_counts_a_robot_that_never_moves():
+    """benchmarks/export_stalls.py's tally: a robot that only stays stalls on every step an obligation is open and
+    misses every request; the expert, on the same episodes, stalls less and misses fewer."""
+    from normsim.evaluation.compliance import ComplianceWrapper
+    from normsim.evaluation.rollout import CallablePolicy
+    from normsim.expert import NormExpert
+    from normsim.worlds import make_env, make_world
+
+    stalls = load("export_stalls")
+    world = make_world("cocktail_party", objects=2)
+    modalities = {n.id: n.modality for n in world.norm_set.norms}
+    stay = world.scenario.actions.index("stay")
+    still = stalls.tally(ComplianceWrapper(make_env(world)), CallablePolicy(lambda observation: stay), modalities, 7, 4)
+    expert = stalls.tally(ComplianceWrapper(make_env(world)), NormExpert(world), modalities, 7, 4)
+    assert still["episodes_with_a_miss"] == 4 and still["stall_steps"] > 0
+    assert still["stalled_most_on"][0][0] == str(tuple(world.scenario.robot.start))
+    assert expert["episodes_with_a_miss"] < 4 and expert["stall_steps"] < still["stall_steps"]

@@ -56,6 +56,27 @@ def test_an_exported_activation_reads_the_statuses_the_robot_sees():
     assert status_fields(make_world("hospital_ward", objects=3), "fire_exit") == []
 
 
+def test_an_exported_obligation_keeps_its_deadline(tmp_path):
+    """What is not learned comes from the original norm of the form: a deadline too (the file would otherwise say
+    that serving late is fine, and its expert would rank obligations by nearness alone)."""
+    import numpy as np
+
+    from normsim.export import _norm_entry
+
+    world = random_scenario(102, tmp_path / "scenario", max_width=10, max_height=8).world()
+    serve = next(n for n in world.norm_set.norms if n.id == "serve_person")
+    assert serve.deadline == 25  # the generated room has one (if the generator changes, pick another seed)
+    originals = {(n.for_each, n.applies, n.target, n.modality): n for n in world.norm_set.norms}
+    steps, people = 4, 2
+    found = {"norm": serve, "modality": "obligation", "score": np.ones((steps, people)),
+             "active": np.ones((steps, people), bool), "condition": "self.wants", "deactivation": "!self.wants"}
+    entry = _norm_entry(found, originals, np.ones(steps), "cnirl", 0.05)
+    assert (entry["id"], entry["deadline"]) == ("serve_person", 25)
+    no_deadline = next(n for n in world.norm_set.norms if n.id == "do_not_disturb")
+    entry = _norm_entry({**found, "norm": no_deadline, "modality": "prohibition"}, originals, np.ones(steps), "cnirl", 0.05)
+    assert "deadline" not in entry
+
+
 def test_the_marathon_exports(tmp_path):
     """Two norms whose targets overlap on the location (supply there, do not interrupt there): the exported
     expert still supplies the runner (help within 0.05 of the learned policy's)."""

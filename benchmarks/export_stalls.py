@@ -1,0 +1,99 @@
+"""Where an exported expert and the learned policy part: missed requests and stalls, per policy, on one case.
+
+For one case of ``benchmarks/export_generality.py`` (the same demonstrations, training and export), three robots
+on the same ``--episodes`` held-out episodes, each judged by the scenario's own norms (``ComplianceWrapper``):
+the scenario's expert, the learned policy, the exported norms' expert. Per robot: the episodes in which an
+obligation period was missed (violated, dropped or left open), and the *stalls*: steps on which the robot stayed on its
+cell while an obligation was active, not yet met, and its target elsewhere, with the cells it stalled on most.
+Writes ``--out`` (JSON).
+
+    nice -n 10 python benchmarks/export_stalls.py --case generated:102 --out benchmarks/results/export_stalls.json
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+def tally(env, robot, modalities: dict[str, str], seed: int, episodes: int) -> dict:
+    """Missed-obligation episodes and stalls of ``robot`` on ``env`` (a ComplianceWrapper; ``modalities`` by norm id)."""
+    from normsim.evaluation.rollout import start_episode
+    from normsim.worlds import ROBOT, scripted_policy
+
+    inner = env.unwrapped
+    policies = {ROBOT: robot, **{a: scripted_policy(inner, a) for a in inner.possible_agents[1:]}}
+    missed, stalls, where = 0, 0, collections.Counter()
+    for episode in range(episodes):
+        observations = start_episode(env, policies, seed, episode)
+        pending: set = set()  # obligation instances active and not yet met
+        miss = False
+        while env.agents:
+            before = inner.robot_cell
+            actions = {agent: policies[agent].act(observations[agent]) for agent in env.agents}
+            observations, _, _, _, infos = env.step(actions)
+            if pending and inner.robot_cell == before:
+                stalls += 1
+                where[str(before)] += 1
+            for event in infos[ROBOT]["norms"]["events"]:
+                key = (event["norm"], event["entity"])
+                if modalities[event["norm"]] != "obligation":
+                    continue
+                if event["event"] == "activated":
+                    pending.add(key)
+                elif event["event"] in ("fulfilled", "violated", "dropped"):
+                    pending.discard(key)
+                    miss |= event["event"] != "fulfilled"  # violated, or dropped: the request ended unmet
+        missed += miss or bool(pending)
+    return {"episodes_with_a_miss": missed, "stall_steps": stalls, "stalled_most_on": where.most_common(3)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import torch
+
+    from normsim.evaluation.compliance import ComplianceWrapper
+    from normsim.evaluation.rollout import EVAL_SEED_OFFSET, LearnerPolicy, rollout
+    from normsim.expert import NormExpert
+    from normsim.export import export_norms
+    from normsim.testing import random_scenario
+    from normsim.training import TrainConfig, load_model, train
+    from normsim.worlds import make_env, make_world
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--case", default="generated:102", help="NAME:OBJECTS or generated:SEED")
+    p.add_argument("--demos", type=int, default=200)
+    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--out", default="benchmarks/results/export_stalls.json")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    work = Path(tempfile.mkdtemp(prefix="export-stalls-"))
+    name, value = args.case.rsplit(":", 1)
+    if name == "generated":
+        world = random_scenario(int(value), work / "scenario", max_width=10, max_height=8).world()
+    else:
+        world = make_world(name, objects=int(value))
+    demos = rollout(world, episodes=args.demos, seed=0, record=True).demos
+    train(world, demos, work / "model", TrainConfig(iterations=args.iterations, pictures=False, progress=False))
+    exported = export_norms(work / "model", world, work / "learned.yaml", episodes=100)
+    exported_world = make_world(world.scenario, norms=str(exported.path))
+    robots = {"expert": (world, NormExpert(world)),
+              "learned": (world, LearnerPolicy(load_model(work / "model", world), world)),
+              "exported": (exported_world, NormExpert(exported_world))}
+    rows = {}
+    for who, (acting, robot) in robots.items():
+        env = ComplianceWrapper(make_env(acting), norms=world)  # judged by the scenario's own norms
+        rows[who] = tally(env, robot, {n.id: n.modality for n in world.norm_set.norms}, EVAL_SEED_OFFSET, args.episodes)
+        print(who, json.dumps(rows[who]), flush=True)
+    command = " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"command": command, "settings": vars(args), "sanctions": {n["id"]: n["sanction"] for n in exported.norms},
+                               "robots": rows}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
