@@ -23,41 +23,52 @@ CASES = ("hospital_ward:3", "cocktail_party:2", "marathon:1", "generated:100", "
          "generated:103", "generated:104")
 
 
+def training_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of a case's training and export, shared with ``export_stalls.py``."""
+    p.add_argument("--demos", type=int, default=200)
+    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--episodes", type=int, default=100, help="held-out episodes the export is fitted on")
+    p.add_argument("--compare", type=int, default=200, help="held-out episodes each robot is then scored on")
+
+
+def train_and_export(case: str, work: Path, args: argparse.Namespace):
+    """``case``'s world, trained (``args.demos`` expert demonstrations of seed 0, CNIRL's defaults for
+    ``args.iterations``) and exported into ``work``: ``(world, ExportResult)``."""
+    from normsim.evaluation.rollout import rollout
+    from normsim.export import export_norms
+    from normsim.testing import random_scenario
+    from normsim.training import TrainConfig, train
+    from normsim.worlds import make_world
+
+    name, value = case.rsplit(":", 1)
+    if name == "generated":
+        world = random_scenario(int(value), work / "scenario", max_width=10, max_height=8).world()
+    else:
+        world = make_world(name, objects=int(value))
+    demos = rollout(world, episodes=args.demos, seed=0, record=True).demos
+    train(world, demos, work / "model", TrainConfig(iterations=args.iterations, pictures=False, progress=False))
+    return world, export_norms(work / "model", world, work / "learned.yaml", episodes=args.episodes)
+
+
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from normsim.demos import save_demonstrations
     from normsim.evaluation.rollout import EVAL_SEED_OFFSET, rollout
-    from normsim.export import compare_exported, export_norms
-    from normsim.testing import random_scenario
-    from normsim.training import TrainConfig, train
+    from normsim.export import compare_exported
     from normsim.validate import validate
-    from normsim.worlds import make_world
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cases", nargs="*", default=list(CASES), help="NAME:OBJECTS or generated:SEED")
-    p.add_argument("--demos", type=int, default=200)
-    p.add_argument("--iterations", type=int, default=300)
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--compare", type=int, default=200)
+    training_arguments(p)
     p.add_argument("--out", default="benchmarks/results/export_generality.json")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     folder = Path(tempfile.mkdtemp(prefix="export-generality-"))
     rows = []
     for case in args.cases:
-        name, value = case.rsplit(":", 1)
         work = folder / case.replace(":", "_")
-        if name == "generated":
-            g = random_scenario(int(value), work / "scenario", max_width=10, max_height=8)
-            scenario, world = str(g.scenario_path), g.world()
-        else:
-            scenario, world = name, make_world(name, objects=int(value))
         start = time.perf_counter()
-        demos = rollout(world, episodes=args.demos, seed=0, record=True).demos
-        save_demonstrations(demos, work / "demos.npz")
-        train(world, demos, work / "model", TrainConfig(iterations=args.iterations, pictures=False, progress=False))
-        exported = export_norms(work / "model", world, work / "learned.yaml", episodes=args.episodes)
+        world, exported = train_and_export(case, work, args)
         found = validate([str(exported.path)], scenario=str(world.scenario.source_path))
         rates = compare_exported(world, work / "model", exported.path, args.compare)
         expert = rollout(world, episodes=args.compare, seed=EVAL_SEED_OFFSET).metrics  # compare_exported's episodes

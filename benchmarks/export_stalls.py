@@ -1,7 +1,7 @@
 """Where an exported expert and the learned policy part: missed requests and stalls, per policy, on one case.
 
 For one case of ``benchmarks/export_generality.py`` (the same demonstrations, training and export), three robots
-on the same ``--episodes`` held-out episodes, each judged by the scenario's own norms (``ComplianceWrapper``):
+on the same ``--compare`` held-out episodes (compare_exported's), each judged by the scenario's own norms (``ComplianceWrapper``):
 the scenario's expert, the learned policy, the exported norms' expert. Per robot: the episodes in which an
 obligation period was missed (violated, dropped or left open), and the *stalls*: steps on which the robot stayed on its
 cell while an obligation was active, not yet met, and its target elsewhere, with the cells it stalled on most.
@@ -53,31 +53,21 @@ def tally(env, robot, modalities: dict[str, str], seed: int, episodes: int) -> d
 def main(argv: list[str] | None = None) -> int:
     import torch
 
+    from export_generality import train_and_export, training_arguments
     from normsim.evaluation.compliance import ComplianceWrapper
-    from normsim.evaluation.rollout import EVAL_SEED_OFFSET, LearnerPolicy, rollout
+    from normsim.evaluation.rollout import EVAL_SEED_OFFSET, LearnerPolicy
     from normsim.expert import NormExpert
-    from normsim.export import export_norms
-    from normsim.testing import random_scenario
-    from normsim.training import TrainConfig, load_model, train
+    from normsim.training import load_model
     from normsim.worlds import make_env, make_world
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--case", default="generated:102", help="NAME:OBJECTS or generated:SEED")
-    p.add_argument("--demos", type=int, default=200)
-    p.add_argument("--iterations", type=int, default=300)
-    p.add_argument("--episodes", type=int, default=200)
+    training_arguments(p)
     p.add_argument("--out", default="benchmarks/results/export_stalls.json")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     work = Path(tempfile.mkdtemp(prefix="export-stalls-"))
-    name, value = args.case.rsplit(":", 1)
-    if name == "generated":
-        world = random_scenario(int(value), work / "scenario", max_width=10, max_height=8).world()
-    else:
-        world = make_world(name, objects=int(value))
-    demos = rollout(world, episodes=args.demos, seed=0, record=True).demos
-    train(world, demos, work / "model", TrainConfig(iterations=args.iterations, pictures=False, progress=False))
-    exported = export_norms(work / "model", world, work / "learned.yaml", episodes=100)
+    world, exported = train_and_export(args.case, work, args)
     exported_world = make_world(world.scenario, norms=str(exported.path))
     robots = {"expert": (world, NormExpert(world)),
               "learned": (world, LearnerPolicy(load_model(work / "model", world), world)),
@@ -85,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = {}
     for who, (acting, robot) in robots.items():
         env = ComplianceWrapper(make_env(acting), norms=world)  # judged by the scenario's own norms
-        rows[who] = tally(env, robot, {n.id: n.modality for n in world.norm_set.norms}, EVAL_SEED_OFFSET, args.episodes)
+        rows[who] = tally(env, robot, {n.id: n.modality for n in world.norm_set.norms}, EVAL_SEED_OFFSET, args.compare)
         print(who, json.dumps(rows[who]), flush=True)
     command = " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
     out = Path(args.out)
