@@ -46,9 +46,15 @@ class Learner(abc.ABC):
     setting_bounds: ClassVar[dict[str, str]] = {}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
+        from normsim.learners.settings import documented_settings
+
         super().__init_subclass__(**kwargs)
         if "description" not in vars(cls) and cls.__doc__:
             cls.description = inspect.cleandoc(cls.__doc__).splitlines()[0]
+        try:  # a malformed Settings: section is said where the class is defined, not when it is trained
+            documented_settings(vars(cls).get("__doc__"))
+        except ValueError as error:
+            raise ValueError(f"{cls.__module__}.{cls.__name__}'s docstring: {error}") from None
 
     @classmethod
     def settings(cls) -> list:
