@@ -74,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         expert = rollout(world, episodes=args.compare, seed=EVAL_SEED_OFFSET).metrics  # compare_exported's episodes
         gaps = {k: abs(rates["exported"][k] - rates["learned"][k]) for k in rates["learned"]
                 if not (math.isnan(rates["learned"][k]) or math.isnan(rates["exported"][k]))}
-        rows.append({"case": case, "validates": not found.problems, "problems": found.problems[:3],
+        rows.append({"case": case, "run": {k: getattr(args, k) for k in ("demos", "iterations", "episodes", "compare")},
+                     "validates": not found.problems, "problems": found.problems[:3],
                      "norms": [n["id"] for n in exported.norms], "learned": rates["learned"], "exported": rates["exported"], "expert": expert,
                      "largest_gap": max(gaps.values()) if gaps else None, "seconds": time.perf_counter() - start})
         print(json.dumps(rows[-1]), flush=True)
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     command = " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
     before = json.loads(out.read_text()) if out.exists() else {"rows": []}
-    kept = [row for row in before["rows"] if row["case"] not in args.cases]
+    kept = [row for row in before.get("rows", []) if row["case"] not in args.cases]  # each row says its "run"
     rows = sorted(kept + rows, key=lambda row: CASES.index(row["case"]) if row["case"] in CASES else len(CASES))
     runs = before.get("runs", [{"command": before["command"], "settings": before["settings"]}] if "command" in before else [])
     out.write_text(json.dumps({"runs": [*runs, {"command": command, "settings": vars(args)}], "rows": rows,

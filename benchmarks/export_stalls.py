@@ -4,7 +4,8 @@ For one case of ``benchmarks/export_generality.py`` (the same demonstrations, tr
 on the same ``--compare`` held-out episodes (compare_exported's), each judged by the scenario's own norms (``ComplianceWrapper``):
 the scenario's expert, the learned policy, the exported norms' expert. Per robot: the episodes in which an
 obligation period was missed (violated, dropped or left open), and the *stalls*: steps on which the robot stayed on its
-cell while an obligation was active, not yet met, and its target elsewhere, with the cells it stalled on most.
+cell (by choice, or by a move the grid refused) while an obligation was active and not met on that step, with the
+cells it stalled on most.
 Writes ``--out`` (JSON).
 
     nice -n 10 python benchmarks/export_stalls.py --case generated:102 --out benchmarks/results/export_stalls.json
@@ -34,18 +35,21 @@ def tally(env, robot, modalities: dict[str, str], seed: int, episodes: int) -> d
             before = inner.robot_cell
             actions = {agent: policies[agent].act(observations[agent]) for agent in env.agents}
             observations, _, _, _, infos = env.step(actions)
-            if pending and inner.robot_cell == before:
+            # A step's events: first the switches on the state the robot acted on (activated, dropped, an
+            # obligation's deadline passed: violated), then the verdict on where it arrived (fulfilled).
+            events = [(e["event"], (e["norm"], e["entity"])) for e in infos[ROBOT]["norms"]["events"]
+                      if modalities[e["norm"]] == "obligation"]
+            for event, key in events:
+                if event == "activated":
+                    pending.add(key)
+                elif event in ("violated", "dropped"):
+                    pending.discard(key)
+                    miss = True  # the request ended unmet
+            met = {key for event, key in events if event == "fulfilled"}
+            if pending - met and inner.robot_cell == before:
                 stalls += 1
                 where[str(before)] += 1
-            for event in infos[ROBOT]["norms"]["events"]:
-                key = (event["norm"], event["entity"])
-                if modalities[event["norm"]] != "obligation":
-                    continue
-                if event["event"] == "activated":
-                    pending.add(key)
-                elif event["event"] in ("fulfilled", "violated", "dropped"):
-                    pending.discard(key)
-                    miss |= event["event"] != "fulfilled"  # violated, or dropped: the request ended unmet
+            pending -= met
         missed += miss or bool(pending)
     return {"episodes_with_a_miss": missed, "stall_steps": stalls, "stalled_most_on": where.most_common(3)}
 
@@ -53,6 +57,7 @@ def tally(env, robot, modalities: dict[str, str], seed: int, episodes: int) -> d
 def main(argv: list[str] | None = None) -> int:
     import torch
 
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # its sibling, however this file was loaded
     from export_generality import train_and_export, training_arguments
     from normsim.evaluation.compliance import ComplianceWrapper
     from normsim.evaluation.rollout import EVAL_SEED_OFFSET, LearnerPolicy

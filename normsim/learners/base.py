@@ -35,22 +35,22 @@ class Learner(abc.ABC):
     ``TypeError``), each documented in the docstring's ``Settings:`` section (normsim.learners.settings)."""
 
     name: ClassVar[str]
-    description: ClassVar[str]  # one line, shown by `normsim learners`: the docstring's first, unless set
+    description: ClassVar[str]  # shown by `normsim learners`: the docstring's first paragraph, unless set
     state_format: ClassVar[str] = ""  # the checkpoint envelope's name, e.g. "normsim.cnirl" (see envelope())
     state_version: ClassVar[int] = 1
-    # What each constructor keyword means, for `normsim learners NAME` (names, types and defaults come
-    # from the signature: normsim.learners.settings); subclasses add theirs, merged over the bases.
+    # What each constructor keyword means, and the numeric ones' bounds (``"> 0"``: an operator and a number,
+    # checked before the learner is built), for `normsim learners NAME` (names, types and defaults come from
+    # the signature): the docstring's ``Settings:`` section says both; these dicts say the same where a
+    # docstring cannot. Subclasses add theirs, merged over the bases (normsim.learners.settings).
     setting_help: ClassVar[dict[str, str]] = {}
-    # The numeric settings' bounds (``"> 0"``, ``">= 1"``: an operator and a number), checked before the
-    # learner is built and listed with the type; subclasses add theirs, merged over the bases.
     setting_bounds: ClassVar[dict[str, str]] = {}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         from normsim.learners.settings import documented_settings
 
         super().__init_subclass__(**kwargs)
-        if "description" not in vars(cls) and cls.__doc__:
-            cls.description = inspect.cleandoc(cls.__doc__).splitlines()[0]
+        if "description" not in vars(cls) and cls.__doc__ and cls.__doc__.strip():
+            cls.description = " ".join(inspect.cleandoc(cls.__doc__).split("\n\n")[0].split())
         try:  # a malformed Settings: section is said where the class is defined, not when it is trained
             documented_settings(vars(cls).get("__doc__"))
         except ValueError as error:

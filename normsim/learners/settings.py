@@ -24,7 +24,7 @@ class Setting:
     type: str  # as annotated (``float``, ``tuple[int, ...]``, ``int | None``); else the default's type
     default: Any
     meaning: str
-    bound: str = ""  # e.g. "> 0" (the class's setting_bounds); "" none declared
+    bound: str = ""  # e.g. "> 0" (as the class documents it); "" none declared
 
 
 def learner_settings(cls: type) -> list[Setting]:
@@ -48,7 +48,8 @@ def learner_settings(cls: type) -> list[Setting]:
 
 def declared(cls: type, table: str) -> dict[str, str]:
     """Each class's documented ``table`` ("setting_help" or "setting_bounds": its docstring's section, then
-    the dict of that name) merged over its bases' (the subclass wins)."""
+    the dict of that name, which wins within a class) merged over its bases' (the subclass wins; a subclass that
+    documents a setting without a bound keeps its base's bound)."""
     merged: dict[str, str] = {}
     for klass in reversed(cls.__mro__):
         own = vars(klass)
@@ -60,25 +61,39 @@ def declared(cls: type, table: str) -> dict[str, str]:
 
 
 _ENTRY = re.compile(r"(?P<name>[A-Za-z_]\w*)(?:\s*\((?P<bound>[^)]*)\))?:\s*(?P<meaning>.*)")
+# A bound: an operator and a number (``> 0``, ``>= 1``, ``< 1e-3``), checked by training.hyperparameters.
+BOUND = re.compile(r"(>=|<=|>|<)\s*(-?[0-9.]+(?:[eE]-?[0-9]+)?)")
 
 
 def documented_settings(doc: str | None) -> dict[str, tuple[str, str]]:
-    """``{name: (meaning, bound)}`` from the ``Settings:`` section of a docstring (empty without one)."""
+    """``{name: (meaning, bound)}`` from the ``Settings:`` section of a docstring (empty without one).
+
+    The section runs to the first line indented no deeper than its header; blank lines inside it are skipped.
+    A line that is no ``name (bound): meaning`` (or a meaning's continuation), a bound that is no operator and
+    number, and a name said twice are refused (ValueError), never skipped.
+    """
     lines = inspect.cleandoc(doc or "").splitlines()
-    if "Settings:" not in (line.strip() for line in lines):
+    stripped = [line.strip() for line in lines]
+    if "Settings:" not in stripped:
         return {}
-    start = [line.strip() for line in lines].index("Settings:")
+    start = stripped.index("Settings:")
     header_indent = len(lines[start]) - len(lines[start].lstrip())
     found: dict[str, tuple[str, str]] = {}
     entry_indent, name = None, None
     for line in lines[start + 1:]:
         indent = len(line) - len(line.lstrip())
-        if not line.strip() or indent <= header_indent:
+        if not line.strip():
+            continue
+        if indent <= header_indent:
             break
         entry = _ENTRY.fullmatch(line.strip())
         if entry and (entry_indent is None or indent == entry_indent):
-            entry_indent, name = indent, entry["name"]
-            found[name] = (entry["meaning"].strip(), (entry["bound"] or "").strip())
+            entry_indent, name, bound = indent, entry["name"], (entry["bound"] or "").strip()
+            if name in found:
+                raise ValueError(f"setting {name!r} is documented twice in Settings:")
+            if bound and not BOUND.fullmatch(bound):
+                raise ValueError(f"setting {name!r}: a bound is an operator (>, >=, <, <=) and a number, got {bound!r}")
+            found[name] = (entry["meaning"].strip(), bound)
         elif name is not None and indent > (entry_indent or 0):  # a meaning continued
             meaning, bound = found[name]
             found[name] = (f"{meaning} {line.strip()}", bound)

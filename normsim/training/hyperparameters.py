@@ -2,14 +2,13 @@
 from __future__ import annotations
 
 import operator
-import re
 from typing import Any, Callable
 
 import numpy as np
 
 from normsim.errors import CheckpointError, NormsimError
 from normsim.learners import Learner, get_learner
-from normsim.learners.settings import Setting, learner_settings, unknown_setting
+from normsim.learners.settings import BOUND, Setting, learner_settings, unknown_setting
 from normsim.worlds import World
 
 MAX_NETWORK_GIB = 2.0  # a learner's networks with their gradients and optimiser state, estimated before one is built
@@ -83,9 +82,8 @@ def network_gib(problem: Any, hidden: list[int]) -> float:
 
 
 # Hyperparameters are checked against the type of their default in the learner's constructor, and
-# against the bounds the class declares (``setting_bounds``): a learner would otherwise fail deep
-# inside training, or not at all.
-_BOUND = re.compile(r"(>=|<=|>|<)\s*(-?[0-9.]+(?:e-?[0-9]+)?)")
+# against the bounds the class declares (its docstring's Settings:, or ``setting_bounds``): a learner would
+# otherwise fail deep inside training, or not at all.
 _HOLDS = {">": operator.gt, ">=": operator.ge, "<": operator.lt, "<=": operator.le}
 
 
@@ -96,7 +94,7 @@ def _settings(cls: type) -> dict[str, Setting]:
 
 def _bound_problem(bound: str, x: float) -> str | None:
     """``must be > 0, got -1`` where ``x`` is outside ``bound`` (an operator and a number), else None."""
-    found = _BOUND.fullmatch(bound.strip())
+    found = BOUND.fullmatch(bound.strip())
     if found is None:
         raise ValueError(f"a setting's bound must be an operator (>, >=, <, <=) and a number, got {bound!r}")
     op, limit = found[1], float(found[2])

@@ -78,6 +78,12 @@ def test_a_docstrings_settings_section_gives_meanings_bounds_and_the_description
     assert settings_problem(Documented, {"window": 1}) == ("window", "must be >= 2, got 1")
     with pytest.raises(ValueError, match="name \\(bound\\): meaning"):
         documented_settings("One line.\n\n    Settings:\n        a sentence without a colon\n")
+    with pytest.raises(ValueError, match="a bound is an operator"):
+        documented_settings("One line.\n\n    Settings:\n        window (int): a type is no bound\n")
+    with pytest.raises(ValueError, match="documented twice"):
+        documented_settings("One line.\n\n    Settings:\n        a: one\n        a (> 0): two\n")
+    spaced = documented_settings("One line.\n\n    Settings:\n        a: one\n\n        b (< 1e-3): two\n\n    Notes: not a setting\n")
+    assert spaced == {"a": ("one", ""), "b": ("two", "< 1e-3")}
     with pytest.raises(ValueError, match="Misdocumented's docstring: a Settings: line must read"):
         class Misdocumented(Learner):  # refused where it is defined (a plug-in's load then warns, naming it)
             """A learner of the tests.
