@@ -27,10 +27,14 @@ Activation (a CEL condition on the entity's status fields)
     (step, entity) pair is grouped by the entity's boolean status fields at that step
     (guest: ``wants``, ``served``); a group counts as active when its mean of
     ``sign * u_fe`` is at least ``threshold`` (0.5) times the largest group mean. The
-    condition written is the shortest disjunction of at most two conjunctions of status
-    literals that misclassifies the fewest pairs (unseen combinations are free);
-    deactivation is its negation, so an exported instance is active exactly while its
-    condition holds.
+    read-out's condition is the shortest disjunction of at most two conjunctions of status
+    literals that misclassifies the fewest pairs (unseen combinations are free). It is one
+    candidate: with the fits at 0.25 and 0.75 of the peak, each single literal and ``true``
+    (those whose activated pairs the model pays, on average, at least 0.25 of the peak), the
+    calibration below keeps the one under which the exported expert best explains the learned
+    choices (the pay read-out alone took ``!passing_by`` for the marathon's supply at
+    five locations, where the learned policy acts on ``needs_help``). Deactivation is the
+    condition's negation, so an exported instance is active exactly while its condition holds.
 
 Sanction (scale: the expert's beta is not the learner's)
     The learner acts on ``beta * Qbar`` with its own beta (scenario ``beta``), the exported
@@ -45,8 +49,9 @@ Sanction (scale: the expert's beta is not the learner's)
        instance is active (for obligations, each step's best-paid entity, the one the
        expert pursues): the learned pay for the target relative to the learned pay for the
        domain at the same steps;
-    2. calibration: each norm's ``s`` is scaled by a factor in 2^[-3, 3] (coordinate
-       ascent, 13 values, 3 sweeps) to maximise the mean over the held-out steps of
+    2. calibration: each norm's ``s`` is scaled by a factor in 2^[-3, 3] and its condition
+       chosen among the candidates (coordinate ascent, 13 values, 3 sweeps) to maximise the
+       mean over the held-out steps of
        ``sum_a p_learned(a) log p_expert(a)``, the exported expert computed exactly as
        ``NormExpert`` does (its mixture weights, soft VI at ``expert_beta``). The linear
        read-out of step 1 ignores that soft VI is not additive over rewards; this step
@@ -148,6 +153,11 @@ def _cel(fields: list[str], condition: Condition, negate: bool = False) -> str:
     return f"!({text})" if negate else text
 
 
+# The activation of an exported norm is chosen among conditions fitted at the threshold and at these shares of the
+# peak pay, each single status literal and "true", by the calibration's likelihood of the learned choices.
+CANDIDATE_SHARES = (0.25, 0.75)
+
+
 # --- the export ------------------------------------------------------------------------------
 def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, episodes: int = 100, seed: int = 0,
                  threshold: float = 0.5, min_sanction: float = 0.05) -> ExportResult:
@@ -179,10 +189,13 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
         provisional = Path(tmp) / "norms.yaml"
         write_atomic(provisional, dump_yaml({"norms": norms_out}))
         exported = make_world(world.scenario, norms=str(provisional))
-        active = np.concatenate([x["active"] for x in found], axis=1)  # [T, K'] in the world's instance order
-        fit = _calibrate(exported, norms_out, states, active, learner.action_probabilities(states, contexts))
-    for norm, sanction in zip(norms_out, fit.pop("sanctions")):
+        options = [[c["active"] for c in x["candidates"]] for x in found]  # per norm [T, n_m] each, instance order
+        fit = _calibrate(exported, norms_out, states, options, learner.action_probabilities(states, contexts))
+    for norm, x, sanction, pick in zip(norms_out, found, fit.pop("sanctions"), fit.pop("conditions")):
+        chosen = x["candidates"][pick]
         norm["sanction"] = round(float(sanction), 4)
+        norm["activation"], norm["deactivation"] = chosen["condition"], chosen["deactivation"]
+        norm["description"] = norm["description"].replace(f"active while {x['condition']}.", f"active while {chosen['condition']}.")
     header = _header(model_dir, world, learner, info, fit, len(states), episodes, seed, threshold)
     write_atomic(out_path, header + dump_yaml({"norms": norms_out}))
     return ExportResult(out_path, norms_out, fit, len(states), header)
@@ -225,9 +238,16 @@ def _used_forms(forms: list, statuses: dict, U: np.ndarray, n_steps: int, betas:
             if peak * beta / beta_e < min_sanction:  # in the expert's units (soft VI homogeneity)
                 continue  # the model never pays this form with this sign: no such norm
             keys = ((groups[:, None] >> np.arange(len(fields))) & 1).astype(bool)
-            condition = _fit_condition(keys, means >= threshold * peak, counts)
-            found.append({"norm": norm, "modality": modality, "score": score, "condition": _cel(fields, condition),
-                          "deactivation": _cel(fields, condition, negate=True), "active": _holds(condition, status)})
+            fitted = [_fit_condition(keys, means >= share * peak, counts) for share in (threshold, *CANDIDATE_SHARES)]
+            literals = [tuple((v if i == f else -1 for i in range(len(fields))),) for f in range(len(fields)) for v in (1, 0)]
+            conditions = list(dict.fromkeys([*fitted, *((term,) for term in literals), ((-1,) * len(fields),)]))
+            # a candidate must switch the norm on where the model pays it, with its sign: the mean pay over the
+            # pairs it activates at least the lowest share of the peak (the read-out's own fit is always kept)
+            mean_where = lambda c: means[_holds(c, keys)] @ counts[_holds(c, keys)] / max(1, counts[_holds(c, keys)].sum())  # noqa: E731
+            conditions = [c for i, c in enumerate(conditions) if i == 0 or mean_where(c) >= min(CANDIDATE_SHARES) * peak]
+            candidates = [{"condition": _cel(fields, c), "deactivation": _cel(fields, c, negate=True),
+                           "active": _holds(c, status)} for c in conditions]
+            found.append({"norm": norm, "modality": modality, "score": score, **candidates[0], "candidates": candidates})
     return found
 
 
@@ -264,19 +284,20 @@ def _header(model_dir: str | Path, world: World, learner: Any, info: dict, fit: 
         f"{learner.iteration} iterations, seed {info['seed']}),\n"
         f"# trained on scenario {world.scenario.name} with {', '.join(k.describe() for k in world.kinds.values())} "
         f"(norm file {world.scenario.norms_path.name}). Read off the model, not written by hand.\n"
-        f"# Fitted on {n_steps} steps of {episodes} held-out episodes of the learned policy (seed {seed}): activation\n"
-        f"# at threshold {threshold:g}; sanctions calibrated at expert_beta {world.scenario.expert_beta:g}. Mean log-likelihood of\n"
+        f"# Fitted on {n_steps} steps of {episodes} held-out episodes of the learned policy (seed {seed}): activations read\n"
+        f"# at threshold {threshold:g} among other candidates, chosen with the sanctions at expert_beta {world.scenario.expert_beta:g}. Mean log-likelihood of\n"
         f"# the learned policy's choices under this expert: {fit['calibrated']:.4f} (closed form {fit['closed_form']:.4f}; "
         f"the policy itself {fit['self']:.4f}).\n"
     )
 
 
-def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndarray, active: np.ndarray,
+def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndarray, options: list[list[np.ndarray]],
                learned: np.ndarray, steps: int = 13, sweeps: int = 3) -> dict[str, Any]:
-    """Scale each norm's sanction (coordinate ascent over ``factors`` of its closed form) to maximise
-    the mean over held-out steps of sum_a p_learned(a) log p_expert(a): the exported expert's own
-    mixture weights and soft Q at expert_beta. Per-instance Q's are separable in their sanction, so
-    each candidate is solved once (one batched soft VI) and the mixture is additive per norm."""
+    """Choose each norm's activation among ``options`` (per norm, its candidates' active masks [T, n_m], the
+    first the read-out's fit) and scale its sanction (a factor of its closed form) by coordinate ascent, to
+    maximise the mean over held-out steps of sum_a p_learned(a) log p_expert(a): the exported expert's own
+    mixture weights and soft Q at expert_beta. Per-instance Q's are separable in their sanction, so each
+    factor is solved once (one batched soft VI); a condition changes only the mixture weights."""
     from normsim.expert import norm_weights
     from normsim.core.problem import modality_sign
     from normsim.planning import solve_q
@@ -284,7 +305,6 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
     factors = 2.0 ** np.linspace(-3, 3, steps)
     mdp, beta_e = exported.mdp, exported.scenario.expert_beta
     cells = [tuple(c) for c in mdp.cells[states].tolist()]
-    w = np.stack([norm_weights(exported, a, c) for a, c in zip(active, cells)])  # [T, K'+1], the expert's rule
     M, G = len(norms_out), len(factors)
     base = np.array([modality_sign(n["modality"]) * n["sanction"] for n in norms_out])  # [M]
     blocks = [block for _, block in exported.norm_blocks]  # each norm's instances (its kind's entities, or one)
@@ -293,26 +313,37 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
                                                          for m in range(M))])
     Q = solve_q(mdp, R, beta_e)[:, states]  # [1 + sum_m G n_m, T, A]
     offsets = np.cumsum([1] + [G * len(maps[m]) for m in range(M)])
-    parts = np.stack([np.einsum("tn,gnta->gta", w[:, 1:][:, blocks[m]],
-                                Q[offsets[m]:offsets[m + 1]].reshape(G, len(maps[m]), len(states), -1))
-                      for m in range(M)])  # [M, G, T, A]: each norm's share of Qbar
-    domain = w[:, :1] * Q[0]
     valid = mdp.valid[states]
 
-    def score(choice: list[int]) -> float:
+    def mixture(pick: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """The domain's and each (norm, factor)'s share of Qbar under the conditions ``pick``: [T, A], [M, G, T, A]."""
+        active = np.concatenate([options[m][pick[m]] for m in range(M)], axis=1)
+        w = np.stack([norm_weights(exported, a, c) for a, c in zip(active, cells)])  # [T, K'+1], the expert's rule
+        parts = np.stack([np.einsum("tn,gnta->gta", w[:, 1:][:, blocks[m]],
+                                    Q[offsets[m]:offsets[m + 1]].reshape(G, len(maps[m]), len(states), -1))
+                          for m in range(M)])
+        return w[:, :1] * Q[0], parts
+
+    def score(choice: list[int], shares: tuple[np.ndarray, np.ndarray]) -> float:
+        domain, parts = shares
         logits = np.where(valid, beta_e * (domain + sum(parts[m, g] for m, g in enumerate(choice))), -np.inf)
         log_p = logits - logits.max(1, keepdims=True)
         log_p = np.where(valid, log_p - np.log(np.exp(log_p).sum(1, keepdims=True)), 0.0)
         return float((learned * log_p).sum(1).mean())
 
-    choice = [G // 2] * M  # factor 1: the closed form
-    closed = score(choice)
+    choice, pick = [G // 2] * M, [0] * M  # factor 1 (the closed form) and the read-out's conditions
+    shares = mixture(pick)
+    closed = score(choice, shares)
     for _ in range(sweeps):
         for m in range(M):
-            choice[m] = max(range(G), key=lambda g: score(choice[:m] + [g] + choice[m + 1:]))
+            choice[m] = max(range(G), key=lambda g: score(choice[:m] + [g] + choice[m + 1:], shares))
+            for c in range(len(options[m])):
+                trial = mixture(pick[:m] + [c] + pick[m + 1:]) if c != pick[m] else shares
+                if c != pick[m] and score(choice, trial) > score(choice, shares):
+                    pick[m], shares = c, trial
     own = float(np.where(learned > 0, learned * np.log(np.where(learned > 0, learned, 1.0)), 0.0).sum(1).mean())
-    return {"sanctions": np.abs(base) * factors[choice], "closed_form": closed,
-            "calibrated": score(choice), "self": own}
+    return {"sanctions": np.abs(base) * factors[choice], "conditions": pick, "closed_form": closed,
+            "calibrated": score(choice, shares), "self": own}
 
 
 def compare_exported(world: World, model_dir: str | Path, norm_file: str | Path, episodes: int, seed: int = 0) -> dict[str, dict]:
@@ -339,7 +370,8 @@ def add_export_parser(subparsers: argparse._SubParsersAction) -> argparse.Argume
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.add_argument("--episodes", type=count(1), default=100, help="held-out episodes of the learned policy to fit activations on")
     p.add_argument("--seed", type=seed, default=0)
-    p.add_argument("--threshold", type=_share, default=0.5, help="a status counts as active at this share of the peak pay")
+    p.add_argument("--threshold", type=_share, default=0.5,
+                   help="the read-out's activation (one candidate of several): a status is active at this share of the peak pay")
     p.add_argument("--compare", type=count(0), default=0, metavar="N",
                    help="then score the exported expert beside the learned policy on N held-out episodes")
     return p

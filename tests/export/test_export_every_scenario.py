@@ -84,3 +84,13 @@ def test_the_marathon_exports(tmp_path):
     norms = export_and_compare(world, str(world.scenario.source_path), tmp_path, iterations=300)
     supply = next(n for n in norms["norms"] if n["id"] == "supply_runner")
     assert supply["modality"] == "obligation" and supply["activation"] == "self.needs_help", supply
+
+
+def test_the_marathon_with_five_locations_exports(tmp_path):
+    """Five locations: the read-out's condition for the supply obligation (pay at >= half the peak) was
+    ``!self.passing_by``, every idle location, and that expert helped 0.32 against the learned 0.96. The
+    activation is now chosen among candidate conditions by the likelihood of the learned choices."""
+    world = make_world("marathon", objects=5)
+    norms = export_and_compare(world, str(world.scenario.source_path), tmp_path, iterations=300)
+    supply = next(n for n in norms["norms"] if n["id"] == "supply_runner")
+    assert supply["activation"] == "self.needs_help", supply
