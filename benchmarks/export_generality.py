@@ -19,8 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
-CASES = ("hospital_ward:3", "cocktail_party:2", "cocktail_party:5", "marathon:1", "marathon:5", "generated:100", "generated:101", "generated:102",
-         "generated:103", "generated:104")
+CASES = ("hospital_ward:3", "cocktail_party:2", "cocktail_party:5", "marathon:1", "marathon:5", "generated:100",
+         "generated:101", "generated:102", "generated:103", "generated:104")
 
 
 def training_arguments(p: argparse.ArgumentParser) -> None:

@@ -19,6 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+
 def tally(env, robot, modalities: dict[str, str], seed: int, episodes: int) -> dict:
     """Missed-obligation episodes and stalls of ``robot`` on ``env`` (a ComplianceWrapper; ``modalities`` by norm id)."""
     from normsim.evaluation.rollout import start_episode

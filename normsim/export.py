@@ -127,6 +127,17 @@ def _fit_condition(keys: np.ndarray, labels: np.ndarray, counts: np.ndarray) -> 
     return best[2]
 
 
+def _literals(n_fields: int) -> list[Condition]:
+    """Every condition of one status literal: ``self.f`` and ``!self.f`` for each field."""
+    return [(tuple(value if i == f else -1 for i in range(n_fields)),) for f in range(n_fields) for value in (1, 0)]
+
+
+def _mean_where(condition: Condition, keys: np.ndarray, means: np.ndarray, counts: np.ndarray) -> float:
+    """The mean over the pairs ``condition`` holds for of their group means (0 where it holds for none)."""
+    on = _holds(condition, keys)
+    return float(means[on] @ counts[on] / max(1, counts[on].sum()))
+
+
 def _holds(condition: Condition, statuses: np.ndarray) -> np.ndarray:
     """The condition on statuses [..., F] bool."""
     out = np.zeros(statuses.shape[:-1], bool)
@@ -195,7 +206,7 @@ def export_norms(model_dir: str | Path, world: World, out_path: str | Path, *, e
         chosen = x["candidates"][pick]
         norm["sanction"] = round(float(sanction), 4)
         norm["activation"], norm["deactivation"] = chosen["condition"], chosen["deactivation"]
-        norm["description"] = norm["description"].replace(f"active while {x['condition']}.", f"active while {chosen['condition']}.")
+        norm["description"] = _description(learner.name, x, chosen["condition"])
     header = _header(model_dir, world, learner, info, fit, len(states), episodes, seed, threshold)
     write_atomic(out_path, header + dump_yaml({"norms": norms_out}))
     return ExportResult(out_path, norms_out, fit, len(states), header)
@@ -239,12 +250,11 @@ def _used_forms(forms: list, statuses: dict, U: np.ndarray, n_steps: int, betas:
                 continue  # the model never pays this form with this sign: no such norm
             keys = ((groups[:, None] >> np.arange(len(fields))) & 1).astype(bool)
             fitted = [_fit_condition(keys, means >= share * peak, counts) for share in (threshold, *CANDIDATE_SHARES)]
-            literals = [tuple((v if i == f else -1 for i in range(len(fields))),) for f in range(len(fields)) for v in (1, 0)]
-            conditions = list(dict.fromkeys([*fitted, *((term,) for term in literals), ((-1,) * len(fields),)]))
+            conditions = list(dict.fromkeys([*fitted, *_literals(len(fields)), ((-1,) * len(fields),)]))
             # a candidate must switch the norm on where the model pays it, with its sign: the mean pay over the
             # pairs it activates at least the lowest share of the peak (the read-out's own fit is always kept)
-            mean_where = lambda c: means[_holds(c, keys)] @ counts[_holds(c, keys)] / max(1, counts[_holds(c, keys)].sum())  # noqa: E731
-            conditions = [c for i, c in enumerate(conditions) if i == 0 or mean_where(c) >= min(CANDIDATE_SHARES) * peak]
+            conditions = [c for i, c in enumerate(conditions)
+                          if i == 0 or _mean_where(c, keys, means, counts) >= min(CANDIDATE_SHARES) * peak]
             candidates = [{"condition": _cel(fields, c), "deactivation": _cel(fields, c, negate=True),
                            "active": _holds(c, status)} for c in conditions]
             found.append({"norm": norm, "modality": modality, "score": score, **candidates[0], "candidates": candidates})
@@ -265,8 +275,7 @@ def _norm_entry(x: dict[str, Any], originals: dict, u0: np.ndarray, learner_name
     same = originals.get((norm.for_each, norm.applies, norm.target, x["modality"]))
     return {
         "id": same.id if same else f"learned_{x['modality']}_{norm.id}",
-        "description": f"Exported from {learner_name}: {x['modality']} on the target of {norm.id}, "
-                       f"active while {x['condition']}.",
+        "description": _description(learner_name, x, x["condition"]),
         "modality": x["modality"], **({"for_each": norm.for_each} if norm.for_each else {}),
         "applies": norm.applies, "target": norm.target,
         "activation": x["condition"], "deactivation": x["deactivation"],
@@ -274,6 +283,10 @@ def _norm_entry(x: dict[str, Any], originals: dict, u0: np.ndarray, learner_name
         "authority": (same or norm).authority, "priority": (same or norm).priority,
         **({"deadline": same.deadline} if same is not None and same.deadline is not None else {}),
     }
+
+
+def _description(learner_name: str, x: dict[str, Any], condition: str) -> str:
+    return f"Exported from {learner_name}: {x['modality']} on the target of {x['norm'].id}, active while {condition}."
 
 
 def _header(model_dir: str | Path, world: World, learner: Any, info: dict, fit: dict[str, float], n_steps: int,
@@ -337,10 +350,11 @@ def _calibrate(exported: World, norms_out: list[dict[str, Any]], states: np.ndar
     for _ in range(sweeps):
         for m in range(M):
             choice[m] = max(range(G), key=lambda g: score(choice[:m] + [g] + choice[m + 1:], shares))
-            for c in range(len(options[m])):
-                trial = mixture(pick[:m] + [c] + pick[m + 1:]) if c != pick[m] else shares
-                if c != pick[m] and score(choice, trial) > score(choice, shares):
-                    pick[m], shares = c, trial
+            best = score(choice, shares)
+            for c in (c for c in range(len(options[m])) if c != pick[m]):
+                trial = mixture(pick[:m] + [c] + pick[m + 1:])
+                if (trial_score := score(choice, trial)) > best:
+                    pick[m], shares, best = c, trial, trial_score
     own = float(np.where(learned > 0, learned * np.log(np.where(learned > 0, learned, 1.0)), 0.0).sum(1).mean())
     return {"sanctions": np.abs(base) * factors[choice], "conditions": pick, "closed_form": closed,
             "calibrated": score(choice, shares), "self": own}

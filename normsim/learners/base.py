@@ -30,7 +30,7 @@ ENTRY_POINT_GROUP = plugins.LEARNERS
 
 
 class Learner(abc.ABC):
-    """One IRL method. Subclasses set ``name``, say what they are in their docstring's first line (or
+    """One IRL method. Subclasses set ``name``, say what they are in their docstring's first paragraph (or
     ``description``) and take their hyperparameters as keyword arguments (an unknown one is a
     ``TypeError``), each documented in the docstring's ``Settings:`` section (normsim.learners.settings)."""
 
