@@ -8,9 +8,17 @@ entity) and resolves its clashes with prohibitions by the file's ``conflicts`` r
 and (4) acts Boltzmann on Qbar(s, a | c) = sum_k w_k Q*_k(s, a), where Q*_k is
 the soft value iteration of reward k = sign(modality) * sanction * target (a prohibition
 that an active permission lifts uses its own row, zero on the permission's target).
+
+A sum of separately planned Q*_k can deadlock: each row assumes its own future, so when the shortest way to
+the pursued obligation's target crosses a cell a kept prohibition forbids, the obligation's row wants that
+cell, the prohibition's row refuses it, and standing still beside it scores best. Where Qbar would hold the
+robot on its cell that way, the expert replans that obligation's row around the cells the kept prohibitions
+forbid (as walls); it acts on the result where that moves the robot. Everywhere else it is the paper's Qbar.
 """
 from __future__ import annotations
 
+import collections
+import dataclasses
 import weakref
 
 import numpy as np
@@ -103,6 +111,9 @@ class NormExpert:
         self.q = expert_q(world)  # [K + 1 + L, S, A]: the domain, each instance, each lifted prohibition
         self.monitor = NormMonitor(world)
         self._last_places: np.ndarray | None = None
+        modality = np.array(["domain", *(i.norm.modality for i in world.instances), *[PROHIBITION] * len(world.lift_pairs)])
+        self._obligation_rows, self._prohibition_rows = modality == OBLIGATION, modality == PROHIBITION
+        self._around: collections.OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = collections.OrderedDict()
 
     def reset(self, env: NormEnv, agent: str, rng: np.random.Generator) -> None:
         self.env, self.rng = env, rng
@@ -119,10 +130,42 @@ class NormExpert:
         q = self.q[:, s, :]
         if places is not None:
             q = self._live_q(q, s, weights, places)
-        logits = self.beta * np.tensordot(weights, q, axes=1)
-        logits = np.where(self.world.mdp.valid[s], logits, -np.inf)
+        logits = self._masked(s, self.beta * np.tensordot(weights, q, axes=1))
+        if self._stands_still(s, logits) and (weights[self._obligation_rows] > 0).any():
+            around = self._around_walls(q, s, weights, places)
+            if around is not None and not self._stands_still(s, around):
+                logits = around  # Qbar deadlocks here (see the module's docstring)
         p = np.exp(logits - logits.max())
         return p / p.sum()
+
+    def _masked(self, s: int, logits: np.ndarray) -> np.ndarray:
+        return np.where(self.world.mdp.valid[s], logits, -np.inf)
+
+    def _stands_still(self, s: int, logits: np.ndarray) -> bool:
+        """Whether the most likely action keeps the robot on state ``s``."""
+        return bool(self.world.mdp.next_state[s, int(np.argmax(logits))] == s)
+
+    def _around_walls(self, q: np.ndarray, s: int, weights: np.ndarray, places: np.ndarray | None) -> np.ndarray | None:
+        """The logits of Qbar on state ``s`` with the pursued obligation's row ``q`` [R, A] planned around the cells
+        the kept prohibitions forbid and those cells out of reach (None where there are none).
+        The last 256 plans are kept, keyed by the row, its walls and the places they were read on."""
+        table = self.world.expert_reward_table if places is None else self.world.places.expert_table(places)
+        row = int(np.flatnonzero((weights > 0) & self._obligation_rows)[0])
+        walls = (table[(weights > 0) & self._prohibition_rows] < 0).any(0) & (table[row] <= 0)  # [S]: its target stays open
+        if not walls.any():
+            return None
+        key = np.int64(row).tobytes() + np.packbits(walls).tobytes() + (b"" if places is None else places.tobytes())
+        if key not in self._around:
+            mdp = self.world.mdp
+            valid = mdp.valid & ~walls[mdp.next_state]
+            valid[~valid.any(1)] = mdp.valid[~valid.any(1)]  # walled in: every move as before
+            self._around[key] = (valid, solve_q(dataclasses.replace(mdp, valid=valid), table[row][None], self.world.scenario.expert_beta)[0])
+            if len(self._around) > 256:
+                self._around.popitem(last=False)
+        valid, around = self._around[key]
+        q = q.copy()
+        q[row] = around[s]
+        return np.where(valid[s], self.beta * np.tensordot(weights, q, axes=1), -np.inf)
 
     def _live_q(self, q: np.ndarray, s: int, weights: np.ndarray, places: np.ndarray) -> np.ndarray:
         """``q`` [R, A] with each weighted row that follows a moving entity planned on the places now.

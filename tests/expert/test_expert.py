@@ -90,3 +90,15 @@ def test_priority_then_nearest_obligation_wins(party):
     active = np.ones(len(party.instances), bool)
     weights = norm_weights(party, active, robot_cell=(2, 9))  # guest 0 at (1, 10) is nearer than guest 1 at (12, 1)
     assert weights[1] > 0 and weights[2] == 0 and np.isclose(weights.sum(), 1.0)
+
+
+def test_expert_walks_round_a_prohibited_cell_instead_of_waiting_at_it(tmp_path):
+    """Generated scenario 102: the exit at (3, 4) lies on the shortest way from (3, 5) to the person at (3, 2).
+    The paper's sum of separately planned Q rows stands still beside it (help 0.93 on 200 episodes); the
+    expert replans the obligation around the exit and serves every request without standing in an exit."""
+    from normsim.testing import random_scenario
+
+    world = random_scenario(102, tmp_path, max_width=10, max_height=8).world()
+    metrics = rollout(world, episodes=40, seed=0).metrics
+    assert metrics["help_rate"] >= 0.99
+    assert metrics["exit_blocked_rate"] == 0.0 and metrics["avoid_failure_rate"] == 0.0
