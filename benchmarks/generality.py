@@ -45,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--generated", type=int, default=24)
     p.add_argument("--first-seed", type=int, default=100)
+    p.add_argument("--seeds", type=int, nargs="+", help="these generated seeds instead of --generated from --first-seed")
     p.add_argument("--max-width", type=int, default=10)
     p.add_argument("--max-height", type=int, default=8)
     p.add_argument("--max-objects", type=int, default=3)
@@ -77,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     folder = Path(tempfile.mkdtemp(prefix="generality-"))
-    cases = [("generated", seed) for seed in range(args.first_seed, args.first_seed + args.generated)]
+    seeds = args.seeds or range(args.first_seed, args.first_seed + args.generated)
+    cases = [("generated", seed) for seed in seeds]
     cases += [("shipped", spec) for spec in args.shipped]
     settings = {k: v for k, v in vars(args).items() if k not in ("out",)}
     start = time.perf_counter()

@@ -103,11 +103,13 @@ def expert_q(world: World) -> np.ndarray:
 
 
 class NormExpert:
-    """The robot policy that follows the norm file (attach with ``reset(env, agent, rng)``)."""
+    """The robot policy that follows the norm file (attach with ``reset(env, agent, rng)``);
+    ``replan_deadlocks=False`` is the paper's Qbar alone (the module's docstring)."""
 
-    def __init__(self, world: World, beta: float | None = None):
+    def __init__(self, world: World, beta: float | None = None, replan_deadlocks: bool = True):
         self.world = world
         self.beta = world.scenario.expert_beta if beta is None else beta
+        self.replan_deadlocks = replan_deadlocks
         self.q = expert_q(world)  # [K + 1 + L, S, A]: the domain, each instance, each lifted prohibition
         self.monitor = NormMonitor(world)
         self._last_places: np.ndarray | None = None
@@ -131,7 +133,7 @@ class NormExpert:
         if places is not None:
             q = self._live_q(q, s, weights, places)
         logits = self._masked(s, self.beta * np.tensordot(weights, q, axes=1))
-        if self._stands_still(s, logits) and (weights[self._obligation_rows] > 0).any():
+        if self.replan_deadlocks and self._stands_still(s, logits) and (weights[self._obligation_rows] > 0).any():
             around = self._around_walls(q, s, weights, places)
             if around is not None and not self._stands_still(s, around):
                 logits = around  # Qbar deadlocks here (see the module's docstring)

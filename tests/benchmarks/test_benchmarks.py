@@ -131,3 +131,15 @@ def test_export_stalls_counts_a_robot_that_never_moves():
     assert still["episodes_with_a_miss"] == 4 and still["stall_steps"] > 0
     assert still["stalled_most_on"][0][0] == str(tuple(world.scenario.robot.start))
     assert expert["episodes_with_a_miss"] < 4 and expert["stall_steps"] < still["stall_steps"]
+
+
+def test_expert_deadlocks_compares_both_experts_on_the_same_episodes(tmp_path):
+    """benchmarks/expert_deadlocks.py: on generated 102 (an exit on the way to a person) the paper's Qbar alone
+    and the replanning expert part, the replanning one helping more; on the party at 2 guests they are one."""
+    deadlocks = load("expert_deadlocks")
+    out = tmp_path / "d.json"
+    assert deadlocks.main(["--cases", "export:102", "cocktail_party:2", "--episodes", "40", "--out", str(out)]) == 0
+    rows = {r["case"]: r for r in json.loads(out.read_text())["rows"]}
+    assert not rows["export:102"]["same_demonstrations"]
+    assert rows["export:102"]["replanned"]["help_rate"] > rows["export:102"]["qbar"]["help_rate"]
+    assert rows["cocktail_party:2"]["same_demonstrations"]
