@@ -12,8 +12,9 @@ that an active permission lifts uses its own row, zero on the permission's targe
 A sum of separately planned Q*_k can deadlock: each row assumes its own future, so when the shortest way to
 the pursued obligation's target crosses a cell a kept prohibition forbids, the obligation's row wants that
 cell, the prohibition's row refuses it, and standing still beside it scores best. Where Qbar would hold the
-robot on its cell that way, the expert replans that obligation's row around the cells the kept prohibitions
-forbid (as walls); it acts on the result where that moves the robot. Everywhere else it is the paper's Qbar.
+robot on its cell that way, the expert replans that obligation's row around the cells the kept prohibitions of
+fixed places forbid (as walls; a moving person in the way is waited for); it acts on the result where that moves
+the robot. Everywhere else it is the paper's Qbar.
 """
 from __future__ import annotations
 
@@ -114,7 +115,9 @@ class NormExpert:
         self.monitor = NormMonitor(world)
         self._last_places: np.ndarray | None = None
         modality = np.array(["domain", *(i.norm.modality for i in world.instances), *[PROHIBITION] * len(world.lift_pairs)])
-        self._obligation_rows, self._prohibition_rows = modality == OBLIGATION, modality == PROHIBITION
+        moving = np.isin(np.arange(len(modality)), [r.row for r in world.places.expert_rows])
+        # walls are fixed prohibited cells: where a moving person is in the way, waiting for them to pass is right
+        self._obligation_rows, self._walls_rows = modality == OBLIGATION, (modality == PROHIBITION) & ~moving
         self._around: collections.OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = collections.OrderedDict()
 
     def reset(self, env: NormEnv, agent: str, rng: np.random.Generator) -> None:
@@ -150,10 +153,11 @@ class NormExpert:
     def _around_walls(self, q: np.ndarray, s: int, weights: np.ndarray, places: np.ndarray | None) -> np.ndarray | None:
         """The logits of Qbar on state ``s`` with the pursued obligation's row ``q`` [R, A] planned around the cells
         the kept prohibitions forbid and those cells out of reach (None where there are none).
-        The last 256 plans are kept, keyed by the row, its walls and the places they were read on."""
+        Walls are the cells of prohibitions that follow no moving entity. The last 256 plans are kept, keyed by the
+        row, its walls and the places they were read on."""
         table = self.world.expert_reward_table if places is None else self.world.places.expert_table(places)
         row = int(np.flatnonzero((weights > 0) & self._obligation_rows)[0])
-        walls = (table[(weights > 0) & self._prohibition_rows] < 0).any(0) & (table[row] <= 0)  # [S]: its target stays open
+        walls = (table[(weights > 0) & self._walls_rows] < 0).any(0) & (table[row] <= 0)  # [S]: its target stays open
         if not walls.any():
             return None
         key = np.int64(row).tobytes() + np.packbits(walls).tobytes() + (b"" if places is None else places.tobytes())

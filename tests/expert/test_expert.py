@@ -102,3 +102,14 @@ def test_expert_walks_round_a_prohibited_cell_instead_of_waiting_at_it(tmp_path)
     metrics = rollout(world, episodes=40, seed=0).metrics
     assert metrics["help_rate"] >= 0.99
     assert metrics["exit_blocked_rate"] == 0.0 and metrics["avoid_failure_rate"] == 0.0
+
+
+def test_a_walking_person_in_the_way_is_waited_for_not_walked_round():
+    """The concourse: the prohibitions that follow walking commuters are no walls for the deadlock replanning (they
+    move on by themselves), so its expert acts exactly as the paper's Qbar alone; with them as walls it would not."""
+    from normsim.expert import NormExpert
+
+    world = make_world("concourse", objects=2)
+    replanning = rollout(world, NormExpert(world), episodes=10, seed=0, record=True).demos
+    qbar = rollout(world, NormExpert(world, replan_deadlocks=False), episodes=10, seed=0, record=True).demos
+    assert np.array_equal(replanning.actions, qbar.actions)
