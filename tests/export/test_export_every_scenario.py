@@ -16,10 +16,13 @@ from normsim.validate import validate
 from normsim.worlds import make_world
 
 
-def export_and_compare(world, scenario_path: str, folder, iterations: int = 200, compare: int = 100) -> dict:
-    demos = rollout(world, episodes=150, seed=0, record=True).demos
-    train(world, demos, folder / "model", TrainConfig(iterations=iterations, pictures=False, progress=False))
-    result = export_norms(folder / "model", world, folder / "learned.yaml", episodes=60)
+def export_and_compare(world, scenario_path: str, folder, iterations: int = 200, compare: int = 100,
+                       demos: int = 150, fit: int = 60) -> dict:
+    """Train on ``demos`` demonstrations for ``iterations``, export (fitted on ``fit`` held-out episodes), validate,
+    and compare both experts on ``compare`` episodes; the exported file's norms."""
+    recorded = rollout(world, episodes=demos, seed=0, record=True).demos
+    train(world, recorded, folder / "model", TrainConfig(iterations=iterations, pictures=False, progress=False))
+    result = export_norms(folder / "model", world, folder / "learned.yaml", episodes=fit)
     found = validate([str(result.path)], scenario=scenario_path)
     assert found.problems == [], found.problems
     rates = compare_exported(world, folder / "model", result.path, compare)
@@ -41,8 +44,9 @@ def test_the_ward_exports(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", (100, 101, 102))
 def test_generated_scenarios_export(seed, tmp_path):
+    """At the settings of ``benchmarks/export_generality.py``, README's table (CNIRL's default 300 iterations)."""
     generated = random_scenario(seed, tmp_path / "scenario", max_width=10, max_height=8)
-    export_and_compare(generated.world(), str(generated.scenario_path), tmp_path)
+    export_and_compare(generated.world(), str(generated.scenario_path), tmp_path, iterations=300, compare=200, demos=200, fit=100)
 
 
 def test_an_exported_activation_reads_the_statuses_the_robot_sees():
