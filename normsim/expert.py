@@ -114,7 +114,8 @@ class NormExpert:
         self.q = expert_q(world)  # [K + 1 + L, S, A]: the domain, each instance, each lifted prohibition
         self.monitor = NormMonitor(world)
         self._last_places: np.ndarray | None = None
-        modality = np.array(["domain", *(i.norm.modality for i in world.instances), *[PROHIBITION] * len(world.lift_pairs)])
+        lifted = [PROHIBITION] * len(world.lift_pairs)
+        modality = np.array(["domain", *(i.norm.modality for i in world.instances), *lifted])  # per reward row
         moving = np.isin(np.arange(len(modality)), [r.row for r in world.places.expert_rows])
         # walls are fixed prohibited cells: where a moving person is in the way, waiting for them to pass is right
         self._obligation_rows, self._walls_rows = modality == OBLIGATION, (modality == PROHIBITION) & ~moving
@@ -165,7 +166,8 @@ class NormExpert:
             mdp = self.world.mdp
             valid = mdp.valid & ~walls[mdp.next_state]
             valid[~valid.any(1)] = mdp.valid[~valid.any(1)]  # walled in: every move as before
-            self._around[key] = (valid, solve_q(dataclasses.replace(mdp, valid=valid), table[row][None], self.world.scenario.expert_beta)[0])
+            plan = solve_q(dataclasses.replace(mdp, valid=valid), table[row][None], self.world.scenario.expert_beta)[0]
+            self._around[key] = (valid, plan)
             if len(self._around) > 256:
                 self._around.popitem(last=False)
         valid, around = self._around[key]
