@@ -25,22 +25,24 @@ SHIPPED = ("cocktail_party:2", "cocktail_party:5", "cocktail_party:20", "maratho
 
 
 def world_of(case: str, folder: str):
-    from normsim.testing import random_scenario
-    from normsim.worlds import make_world
+    """``generality:SEED`` as ``generality.py`` draws it, ``export:SEED`` as ``export_generality.py`` does, or
+    ``NAME:OBJECTS``."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # its siblings, however this file was loaded
+    from export_generality import case_world
+    from generality import generated_scenario
 
-    name, value = case.rsplit(":", 1)
-    if name in ("generality", "export"):
-        seed = int(value)
-        objects = int(np.random.default_rng([seed, 1]).integers(1, 4)) if name == "generality" else None
-        return random_scenario(seed, Path(folder) / case.replace(":", "_"), max_width=10, max_height=8, objects=objects).world()
-    return make_world(name, objects=int(value))
+    name, _, value = case.rpartition(":")
+    where = Path(folder) / case.replace(":", "_").replace("/", "_")
+    if name == "generality" and value.isdigit():
+        return generated_scenario(int(value), where).world()
+    generated = name == "export" and value.isdigit()
+    return case_world(f"generated:{value}" if generated else case, where)  # refuses any other form
 
 
-def compare(case: str, episodes: int, folder: str) -> dict:
+def compare(case: str, world, episodes: int) -> dict:
     from normsim.evaluation.rollout import rollout
     from normsim.expert import NormExpert
 
-    world = world_of(case, folder)
     runs = {name: rollout(world, NormExpert(world, replan_deadlocks=replan), episodes=episodes, seed=0, record=True)
             for name, replan in (("qbar", False), ("replanned", True))}
     same = all(np.array_equal(getattr(runs["qbar"].demos, k), getattr(runs["replanned"].demos, k)) for k in ("states", "actions"))
@@ -53,9 +55,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cases", nargs="*", default=[*SHIPPED, *(f"generality:{s}" for s in SEEDS), *(f"export:{s}" for s in SEEDS)])
     p.add_argument("--out", default="benchmarks/results/expert_deadlocks.json")
     args = p.parse_args(argv)
+    from normsim.errors import NormsimError
+    from normsim.files import FileRefused, check_output_file, write_atomic
+
     folder, rows = tempfile.mkdtemp(prefix="deadlocks-"), []
-    for case in args.cases:
-        rows.append(compare(case, args.episodes, folder))
+    try:  # a bad case, count or output path is refused before any work
+        if args.episodes < 1:
+            raise ValueError(f"--episodes {args.episodes}: at least 1")
+        try:
+            out = check_output_file(args.out)
+        except FileRefused as refused:
+            raise ValueError(f"--out {args.out}: {refused}") from None
+        worlds = {case: world_of(case, folder) for case in args.cases}
+    except (NormsimError, ValueError) as error:
+        p.error(str(error))
+    for case, world in worlds.items():
+        rows.append(compare(case, world, args.episodes))
         r = rows[-1]
         print(case, "same" if r["same_demonstrations"] else "changed",
               {k: (round(r["qbar"][k], 4), round(r["replanned"][k], 4)) for k in ("help_rate", "avoid_failure_rate") if k in r["qbar"]}, flush=True)
@@ -66,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                **{f"{k}_change": {"mean": float(np.mean(v)), "min": float(np.min(v)), "max": float(np.max(v))} for k, v in deltas.items() if v},
                "shipped_changed": [r["case"] for r in rows if r["case"].startswith(SHIPPED) and not r["same_demonstrations"]]}
     command = " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
-    Path(args.out).write_text(json.dumps({"command": command, "settings": vars(args), "summary": summary, "rows": rows}, indent=1) + "\n")
+    write_atomic(out, json.dumps({"command": command, "settings": vars(args), "summary": summary, "rows": rows}, indent=1) + "\n")
     print(json.dumps(summary, indent=1))
     return 0
 

@@ -31,30 +31,59 @@ def training_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compare", type=int, default=200, help="held-out episodes each robot is then scored on")
 
 
-def train_and_export(case: str, work: Path, args: argparse.Namespace):
-    """``case``'s world, trained (``args.demos`` expert demonstrations of seed 0, CNIRL's defaults for
-    ``args.iterations``) and exported into ``work``: ``(world, ExportResult)``."""
-    from normsim.evaluation.rollout import rollout
-    from normsim.export import export_norms
+def case_world(case: str, folder: Path):
+    """The world of ``case``: ``NAME:OBJECTS``, or ``generated:SEED`` (at most 10 x 8, the generator's objects),
+    written into ``folder``; a case of neither form is a ``ValueError``."""
     from normsim.testing import random_scenario
-    from normsim.training import TrainConfig, train
     from normsim.worlds import make_world
 
-    name, value = case.rsplit(":", 1)
+    name, colon, value = case.rpartition(":")
+    if not (name and colon and value.isdigit()):
+        raise ValueError(f"case {case!r}: expected NAME:OBJECTS or generated:SEED")
     if name == "generated":
-        world = random_scenario(int(value), work / "scenario", max_width=10, max_height=8).world()
-    else:
-        world = make_world(name, objects=int(value))
+        return random_scenario(int(value), folder, max_width=10, max_height=8).world()
+    return make_world(name, objects=int(value))
+
+
+def checked_inputs(parser: argparse.ArgumentParser, cases: list[str], args: argparse.Namespace, folder: Path):
+    """``(worlds by case, the output path)``, or a one-line refusal (exit 2) of a bad case, count or ``--out``,
+    before any work."""
+    from normsim.errors import NormsimError
+    from normsim.files import FileRefused, check_output_file
+
+    try:
+        for name in ("demos", "iterations", "episodes", "compare"):
+            if getattr(args, name) < 1:
+                raise ValueError(f"--{name} {getattr(args, name)}: at least 1")
+        try:
+            out = check_output_file(args.out)
+        except FileRefused as refused:
+            raise ValueError(f"--out {args.out}: {refused}") from None
+        worlds = {case: case_world(case, folder / case.replace(":", "_").replace("/", "_") / "scenario") for case in cases}
+    except (NormsimError, ValueError) as error:
+        parser.error(str(error))
+    return worlds, out
+
+
+def train_and_export(world, work: Path, args: argparse.Namespace):
+    """``world`` trained (``args.demos`` expert demonstrations of seed 0, CNIRL's defaults for ``args.iterations``)
+    and exported into ``work``: the ``ExportResult``."""
+    from normsim.evaluation.rollout import rollout
+    from normsim.export import export_norms
+    from normsim.training import TrainConfig, train
+
     demos = rollout(world, episodes=args.demos, seed=0, record=True).demos
     train(world, demos, work / "model", TrainConfig(iterations=args.iterations, pictures=False, progress=False))
-    return world, export_norms(work / "model", world, work / "learned.yaml", episodes=args.episodes)
+    return export_norms(work / "model", world, work / "learned.yaml", episodes=args.episodes)
 
 
 def main(argv: list[str] | None = None) -> int:
     import torch
 
+    from normsim.errors import NormsimError
     from normsim.evaluation.rollout import EVAL_SEED_OFFSET, rollout
     from normsim.export import compare_exported
+    from normsim.files import write_atomic
     from normsim.validate import validate
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -64,11 +93,20 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     folder = Path(tempfile.mkdtemp(prefix="export-generality-"))
+    worlds, out = checked_inputs(p, args.cases, args, folder)
+    try:
+        before = json.loads(out.read_text()) if out.exists() else {"rows": []}
+        kept = [row for row in before.get("rows", []) if row["case"] not in args.cases]  # each row says its "run"
+    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError):
+        p.error(f"--out {args.out}: not a results file of this benchmark; move it or pass another --out")
     rows = []
-    for case in args.cases:
-        work = folder / case.replace(":", "_")
+    for case, world in worlds.items():
+        work = folder / case.replace(":", "_").replace("/", "_")
         start = time.perf_counter()
-        world, exported = train_and_export(case, work, args)
+        try:
+            exported = train_and_export(world, work, args)
+        except NormsimError as error:  # e.g. a model too short-trained to pay any norm: nothing to export
+            p.error(f"{case}: {error}")
         found = validate([str(exported.path)], scenario=str(world.scenario.source_path))
         rates = compare_exported(world, work / "model", exported.path, args.compare)
         expert = rollout(world, episodes=args.compare, seed=EVAL_SEED_OFFSET).metrics  # compare_exported's episodes
@@ -79,15 +117,11 @@ def main(argv: list[str] | None = None) -> int:
                      "norms": [n["id"] for n in exported.norms], "learned": rates["learned"], "exported": rates["exported"], "expert": expert,
                      "largest_gap": max(gaps.values()) if gaps else None, "seconds": time.perf_counter() - start})
         print(json.dumps(rows[-1]), flush=True)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     command = " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
-    before = json.loads(out.read_text()) if out.exists() else {"rows": []}
-    kept = [row for row in before.get("rows", []) if row["case"] not in args.cases]  # each row says its "run"
     rows = sorted(kept + rows, key=lambda row: CASES.index(row["case"]) if row["case"] in CASES else len(CASES))
     runs = before.get("runs", [{"command": before["command"], "settings": before["settings"]}] if "command" in before else [])
-    out.write_text(json.dumps({"runs": [*runs, {"command": command, "settings": vars(args)}], "rows": rows,
-                               **({"note": before["note"]} if "note" in before else {})}, indent=1) + "\n")
+    write_atomic(out, json.dumps({"runs": [*runs, {"command": command, "settings": vars(args)}], "rows": rows,
+                                  **({"note": before["note"]} if "note" in before else {})}, indent=1) + "\n")
     return 0
 
 

@@ -59,10 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))  # its sibling, however this file was loaded
-    from export_generality import train_and_export, training_arguments
+    from export_generality import checked_inputs, train_and_export, training_arguments
     from normsim.evaluation.compliance import ComplianceWrapper
+    from normsim.errors import NormsimError
     from normsim.evaluation.rollout import EVAL_SEED_OFFSET, LearnerPolicy
     from normsim.expert import NormExpert
+    from normsim.files import write_atomic
     from normsim.training import load_model
     from normsim.worlds import make_env, make_world
 
@@ -73,7 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     work = Path(tempfile.mkdtemp(prefix="export-stalls-"))
-    world, exported = train_and_export(args.case, work, args)
+    worlds, out = checked_inputs(p, [args.case], args, work)
+    world = worlds[args.case]
+    try:
+        exported = train_and_export(world, work, args)
+    except NormsimError as error:  # e.g. a model too short-trained to pay any norm: nothing to export
+        p.error(f"{args.case}: {error}")
     exported_world = make_world(world.scenario, norms=str(exported.path))
     robots = {"expert": (world, NormExpert(world)),
               "learned": (world, LearnerPolicy(load_model(work / "model", world), world)),
@@ -84,10 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         rows[who] = tally(env, robot, {n.id: n.modality for n in world.norm_set.norms}, EVAL_SEED_OFFSET, args.compare)
         print(who, json.dumps(rows[who]), flush=True)
     command = " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"command": command, "settings": vars(args), "sanctions": {n["id"]: n["sanction"] for n in exported.norms},
-                               "robots": rows}, indent=1) + "\n")
+    write_atomic(out, json.dumps({"command": command, "settings": vars(args),
+                                  "sanctions": {n["id"]: n["sanction"] for n in exported.norms}, "robots": rows}, indent=1) + "\n")
     return 0
 
 

@@ -125,20 +125,26 @@ def merged_rows(paths: list[str]) -> list[dict]:
 
 
 # --- one case -------------------------------------------------------------------------------
+def generated_scenario(seed: int, folder: Path, max_width: int = 10, max_height: int = 8, max_objects: int = 3):
+    """Generated scenario ``seed`` as this benchmark draws it: 1 to ``max_objects`` objects by the seed."""
+    from normsim.testing import random_scenario
+
+    objects = int(np.random.default_rng([seed, 1]).integers(1, max_objects + 1))
+    return random_scenario(seed, folder, max_width=max_width, max_height=max_height, objects=objects)
+
+
 def run_case(kind: str, spec, settings: dict, folder: str) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
     from normsim.evaluation.rollout import LearnerPolicy, rollout
     from normsim.learners.cnirl import auto_activation, watched_statuses
-    from normsim.testing import random_scenario
     from normsim.training import build_learner, evaluate_policy
     from normsim.worlds import make_world
 
     if kind == "generated":
-        generated = random_scenario(spec, Path(folder) / f"g{spec}", max_width=settings["max_width"],
-                                    max_height=settings["max_height"],
-                                    objects=int(np.random.default_rng([spec, 1]).integers(1, settings["max_objects"] + 1)))
+        generated = generated_scenario(spec, Path(folder) / f"g{spec}", settings["max_width"], settings["max_height"],
+                                       settings["max_objects"])
         world, name, traits = generated.world(), f"generated_{spec}", generated.traits
     else:
         scenario, objects = spec.rsplit(":", 1)

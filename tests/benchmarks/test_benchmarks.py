@@ -143,3 +143,38 @@ def test_expert_deadlocks_compares_both_experts_on_the_same_episodes(tmp_path):
     assert not rows["export:102"]["same_demonstrations"]
     assert rows["export:102"]["replanned"]["help_rate"] > rows["export:102"]["qbar"]["help_rate"]
     assert rows["cocktail_party:2"]["same_demonstrations"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--cases", "cocktail_party:x"], "expected NAME:OBJECTS"),
+    (["--cases", "generality:x"], "expected NAME:OBJECTS"),
+    (["--cases", "no_such_world:2"], "no scenario 'no_such_world'"),
+    (["--cases", "cocktail_party:2", "--episodes", "0"], "--episodes 0: at least 1"),
+])
+def test_expert_deadlocks_refuses_bad_input_before_any_work(capsys, tmp_path, args, message):
+    out = tmp_path / "d.json"
+    with pytest.raises(SystemExit) as exit:
+        load("expert_deadlocks").main([*args, "--out", str(out)])
+    assert exit.value.code == 2 and message in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize("name, option", [("export_generality", "--cases"), ("export_stalls", "--case")])
+@pytest.mark.parametrize("args, message", [
+    (["cocktail_party:x"], "expected NAME:OBJECTS or generated:SEED"),
+    (["no_such_world:2"], "no scenario 'no_such_world'"),
+    (["cocktail_party:2", "--demos", "0"], "--demos 0: at least 1"),
+])
+def test_export_benchmarks_refuse_bad_input_before_any_work(capsys, tmp_path, name, option, args, message):
+    out = tmp_path / "e.json"
+    with pytest.raises(SystemExit) as exit:
+        load(name).main([option, *args, "--out", str(out)])
+    assert exit.value.code == 2 and message in capsys.readouterr().err and not out.exists()
+
+
+def test_export_generality_refuses_an_output_that_is_not_its_results_file(capsys, tmp_path):
+    out = tmp_path / "e.json"
+    out.write_text('{"rows": 3}')
+    with pytest.raises(SystemExit) as exit:
+        load("export_generality").main(["--cases", "cocktail_party:2", "--out", str(out)])
+    assert exit.value.code == 2 and "not a results file of this benchmark" in capsys.readouterr().err
+    assert out.read_text() == '{"rows": 3}'
